@@ -1,0 +1,1 @@
+//! Tandem team runner.
