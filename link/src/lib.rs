@@ -1,1 +1,39 @@
-//! link
+//! The Zenoh 1.x transport shared by the Tandem programs.
+//!
+//! - [`session`]: opening a session on explicit TCP endpoints (no multicast scouting);
+//!   the map-server runs in router mode, robots connect to it as clients.
+//! - [`clock`]: wall or scaled simulation time, shared by processes given one epoch.
+//! - [`reliable`]: an acknowledged, chunked, deduplicated stream for data that must
+//!   arrive (depth batches, terrain patches), with resends after loss, partition or a
+//!   late or restarted receiver.
+//! - [`batches`]: map batches: publishing, a queryable for "send me batch N again", and a
+//!   walker-side follower that catches up on missed batches in order.
+//! - [`telemetry`]: small droppable pose messages.
+//!
+//! Zenoh facts this relies on: the default `Drop` congestion control silently loses
+//! large messages, so bulk data is published with `CongestionControl::Block` at
+//! `Priority::DataLow`, below small, frequent messages; zenoh never tells the
+//! application about a drop, so the reliable stream carries its own sequence numbers
+//! and acknowledgements. Key expressions are those of [`protocol::keys`].
+
+pub mod batches;
+pub mod cli;
+pub mod clock;
+mod error;
+pub mod reliable;
+pub mod session;
+pub mod telemetry;
+
+pub use batches::{
+    BatchEvent, BatchFollower, BatchPublisher, BatchPublisherOptions, BatchServer, BatchStore,
+    BatchSubscriber, MemoryBatchStore, StoreError, fetch_batch, fetch_latest_batch, serve_batches,
+    subscribe_batches,
+};
+pub use clock::Clock;
+pub use error::LinkError;
+pub use reliable::{
+    Received, ReceiverOptions, ReceiverStats, ReliableReceiver, ReliableSender, SenderOptions,
+    StreamKeys, StreamSelector, StreamStats,
+};
+pub use session::{LinkConfig, Mode, open_session};
+pub use telemetry::{TelemetryPublisher, TelemetrySubscriber};

@@ -28,6 +28,13 @@ pub struct CellRect {
     pub max: CellIndex,
 }
 
+impl Default for CellRect {
+    /// The empty rectangle.
+    fn default() -> Self {
+        Self::EMPTY
+    }
+}
+
 impl CellRect {
     pub const EMPTY: CellRect = CellRect {
         min: CellIndex::new(0, 0),
@@ -51,7 +58,10 @@ impl CellRect {
     }
 
     pub fn contains(&self, c: CellIndex) -> bool {
-        c.col >= self.min.col && c.col < self.max.col && c.row >= self.min.row && c.row < self.max.row
+        c.col >= self.min.col
+            && c.col < self.max.col
+            && c.row >= self.min.row
+            && c.row < self.max.row
     }
 
     /// Smallest rectangle holding both; the empty rectangle is the identity.
@@ -63,8 +73,14 @@ impl CellRect {
             return *self;
         }
         CellRect {
-            min: CellIndex::new(self.min.col.min(other.min.col), self.min.row.min(other.min.row)),
-            max: CellIndex::new(self.max.col.max(other.max.col), self.max.row.max(other.max.row)),
+            min: CellIndex::new(
+                self.min.col.min(other.min.col),
+                self.min.row.min(other.min.row),
+            ),
+            max: CellIndex::new(
+                self.max.col.max(other.max.col),
+                self.max.row.max(other.max.row),
+            ),
         }
     }
 
@@ -88,8 +104,9 @@ impl CellRect {
     /// Every cell, row by row.
     pub fn iter(&self) -> impl Iterator<Item = CellIndex> + use<> {
         let r = *self;
-        (r.min.row..r.max.row.max(r.min.row))
-            .flat_map(move |row| (r.min.col..r.max.col.max(r.min.col)).map(move |col| CellIndex::new(col, row)))
+        (r.min.row..r.max.row.max(r.min.row)).flat_map(move |row| {
+            (r.min.col..r.max.col.max(r.min.col)).map(move |col| CellIndex::new(col, row))
+        })
     }
 }
 
@@ -136,7 +153,10 @@ impl GridGeometry {
     /// Inverse of [`linear`](Self::linear).
     #[inline]
     pub fn from_linear(&self, i: usize) -> CellIndex {
-        CellIndex::new((i % self.cols as usize) as u32, (i / self.cols as usize) as u32)
+        CellIndex::new(
+            (i % self.cols as usize) as u32,
+            (i / self.cols as usize) as u32,
+        )
     }
 
     /// The cell holding `p`, or `None` outside the grid (NaN is outside).
@@ -154,8 +174,16 @@ impl GridGeometry {
     pub fn clamped_cell_at(&self, p: Point2<f64>) -> CellIndex {
         let fx = ((p.x - self.origin_m[0]) / self.resolution_m).floor();
         let fy = ((p.y - self.origin_m[1]) / self.resolution_m).floor();
-        let col = if fx.is_nan() { 0.0 } else { fx.clamp(0.0, (self.cols - 1) as f64) };
-        let row = if fy.is_nan() { 0.0 } else { fy.clamp(0.0, (self.rows - 1) as f64) };
+        let col = if fx.is_nan() {
+            0.0
+        } else {
+            fx.clamp(0.0, (self.cols - 1) as f64)
+        };
+        let row = if fy.is_nan() {
+            0.0
+        } else {
+            fy.clamp(0.0, (self.rows - 1) as f64)
+        };
         CellIndex::new(col as u32, row as u32)
     }
 
@@ -172,26 +200,45 @@ impl GridGeometry {
     pub fn rect_covering(&self, min: Point2<f64>, max: Point2<f64>) -> CellRect {
         let to_idx = |v: f64, o: f64, n: u32| -> u32 {
             let f = ((v - o) / self.resolution_m - 0.5).ceil();
-            if f.is_nan() { 0 } else { f.clamp(0.0, n as f64) as u32 }
+            if f.is_nan() {
+                0
+            } else {
+                f.clamp(0.0, n as f64) as u32
+            }
         };
         let lo = |v: f64, o: f64, n: u32| to_idx(v, o, n);
         let hi = |v: f64, o: f64, n: u32| {
             let f = ((v - o) / self.resolution_m - 0.5).floor() + 1.0;
-            if f.is_nan() { 0 } else { f.clamp(0.0, n as f64) as u32 }
+            if f.is_nan() {
+                0
+            } else {
+                f.clamp(0.0, n as f64) as u32
+            }
         };
         CellRect {
-            min: CellIndex::new(lo(min.x, self.origin_m[0], self.cols), lo(min.y, self.origin_m[1], self.rows)),
-            max: CellIndex::new(hi(max.x, self.origin_m[0], self.cols), hi(max.y, self.origin_m[1], self.rows)),
+            min: CellIndex::new(
+                lo(min.x, self.origin_m[0], self.cols),
+                lo(min.y, self.origin_m[1], self.rows),
+            ),
+            max: CellIndex::new(
+                hi(max.x, self.origin_m[0], self.cols),
+                hi(max.y, self.origin_m[1], self.rows),
+            ),
         }
     }
 
     /// Cells whose centre lies within `radius_m` of `center`.
-    pub fn cells_in_circle(&self, center: Point2<f64>, radius_m: f64) -> impl Iterator<Item = CellIndex> + use<> {
+    pub fn cells_in_circle(
+        &self,
+        center: Point2<f64>,
+        radius_m: f64,
+    ) -> impl Iterator<Item = CellIndex> + use<> {
         let geo = *self;
         let r = Point2::new(radius_m, radius_m).coords;
         let rect = self.rect_covering(center - r, center + r);
         let r2 = radius_m * radius_m;
-        rect.iter().filter(move |c| (geo.center_of(*c) - center).norm_squared() <= r2)
+        rect.iter()
+            .filter(move |c| (geo.center_of(*c) - center).norm_squared() <= r2)
     }
 
     /// Cells whose centre lies within `radius_m` of the segment `a`–`b`: the convex hull
@@ -218,7 +265,11 @@ impl GridGeometry {
 pub fn segment_distance_squared(p: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> f64 {
     let ab = b - a;
     let len2 = ab.norm_squared();
-    let t = if len2 > 0.0 { ((p - a).dot(&ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (p - (a + ab * t)).norm_squared()
 }
 
@@ -306,7 +357,10 @@ mod tests {
         assert!((g.center_of(c) - Point2::new(0.35, 0.25)).norm() < 1e-12);
         assert_eq!(g.cell_at(Point2::new(-0.01, 0.2)), None);
         assert_eq!(g.cell_at(Point2::new(f64::NAN, 0.2)), None);
-        assert_eq!(g.clamped_cell_at(Point2::new(5.0, -3.0)), CellIndex::new(9, 0));
+        assert_eq!(
+            g.clamped_cell_at(Point2::new(5.0, -3.0)),
+            CellIndex::new(9, 0)
+        );
         assert_eq!(g.from_linear(g.linear(c)), c);
     }
 

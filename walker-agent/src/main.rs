@@ -1,1 +1,80 @@
-fn main() {}
+//! `walker-agent`: one walking robot of the team. Parses flags and runs
+//! [`walker_agent::run`]; with `--out` it writes the mission report and pictures and exits
+//! with the mission's status (0 success, 1 failure, 2 bad arguments or scenario).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::Parser;
+use link::cli::TeamArgs;
+use walker_agent::{Mode, PlannerKind, WalkerConfig};
+
+#[derive(Debug, Parser)]
+#[command(version, about = "Tandem walker agent: maps with its laser, plans with RRT* and walks")]
+struct Args {
+    #[command(flatten)]
+    team: TeamArgs,
+    #[arg(long, default_value = "walker1")]
+    robot: String,
+    /// Scenario name (`scaffold`, `rubble`) or file.
+    #[arg(long, default_value = "scaffold")]
+    scenario: String,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_enum, default_value_t = Mode::Concurrent)]
+    mode: Mode,
+    /// Where to write report.json and the pictures.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Switch the walker's laser off (a control: the obstacle put down mid-mission is then unseen).
+    #[arg(long = "walker-laser", value_enum, default_value_t = OnOff::On)]
+    walker_laser: OnOff,
+    #[arg(long, value_enum, default_value_t = PlannerKind::RrtStar)]
+    planner: PlannerKind,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+fn main() -> ExitCode {
+    link::cli::init_logging();
+    let args = Args::parse();
+    let scenario = match sim::Scenario::resolve(&args.scenario, args.seed) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match walk(args, &scenario) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[tokio::main]
+async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
+    let mut walker = WalkerConfig { mode: args.mode, seed: args.seed, laser_enabled: args.walker_laser == OnOff::On, ..Default::default() };
+    walker.navigator.planner = args.planner;
+    let config = walker_agent::WalkerRunConfig {
+        team: args.team.team_id()?,
+        robot: protocol::RobotId::new(args.robot.clone())?,
+        walker,
+        fetch_timeout: Duration::from_secs(5),
+    };
+    let clock = args.team.clock()?;
+    let session = link::open_session(&args.team.link_config(link::Mode::Client)).await?;
+    let (_stop, shutdown) = tokio::sync::watch::channel(false);
+    let run = walker_agent::run(config, scenario, session, clock, shutdown).await?;
+    let report = walker_agent::finish(&run, scenario, [], args.out.as_deref())?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(report.success)
+}

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Injects network faults into a running compose team from the host.
+#   docker/faults.sh PROJECT drop SERVICE PERCENT   random packet loss (nftables) in SERVICE's netns
+#   docker/faults.sh PROJECT heal SERVICE           remove the loss rule
+#   docker/faults.sh PROJECT partition SERVICE SECS disconnect SERVICE from the wlan network for SECS
+#   docker/faults.sh PROJECT pause SERVICE SECS     freeze SERVICE's processes for SECS
+#   docker/faults.sh PROJECT limit SERVICE RATE     bandwidth limit with tbf, e.g. 1mbit
+# The kernel here has no netem; loss uses nftables' `numgen random`.
+set -euo pipefail
+project="$1" action="$2" service="$3"
+cid="$(docker compose -p "$project" ps -q "$service")"
+pid="$(docker inspect -f '{{.State.Pid}}' "$cid")"
+in_ns() { nsenter --net="/proc/$pid/ns/net" "$@"; }
+case "$action" in
+  drop)
+    in_ns nft add table inet tandem_fault
+    in_ns nft "add chain inet tandem_fault input { type filter hook input priority 0; }"
+    in_ns nft "add chain inet tandem_fault output { type filter hook output priority 0; }"
+    in_ns nft add rule inet tandem_fault input numgen random mod 100 lt "$4" drop
+    in_ns nft add rule inet tandem_fault output numgen random mod 100 lt "$4" drop ;;
+  heal) in_ns nft delete table inet tandem_fault ;;
+  partition)
+    network="$(docker inspect -f '{{range $k, $v := .NetworkSettings.Networks}}{{$k}} {{end}}' "$cid" | awk '{print $1}')"
+    docker network disconnect "$network" "$cid"
+    sleep "$4"
+    docker network connect --alias "$service" "$network" "$cid" ;;
+  pause) docker pause "$cid"; sleep "$4"; docker unpause "$cid" ;;
+  limit) in_ns tc qdisc replace dev eth0 root tbf rate "$4" burst 32kbit latency 400ms ;;
+  *) echo "unknown action $action" >&2; exit 2 ;;
+esac

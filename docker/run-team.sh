@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Runs one mission as a docker compose team (map-server, drone, walker containers) and
+# exits with the walker's status. Usage: docker/run-team.sh [OUT_DIR]
+# Environment: TANDEM_SCENARIO, TANDEM_SEED, TANDEM_MODE, TANDEM_RATE, TANDEM_IMAGE.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+export TANDEM_OUT="$(mkdir -p "${1:-$here/out}" && cd "${1:-$here/out}" && pwd)"
+# Start simulated time a few seconds ahead so every container is up at t = 0.
+export TANDEM_EPOCH="$(( $(date +%s) + 5 ))"
+compose=(docker compose -f "$here/compose.yaml" -p "tandem-$$")
+trap '"${compose[@]}" down -v --remove-orphans >/dev/null 2>&1 || true' EXIT
+"${compose[@]}" up -d
+status="$(docker wait "$("${compose[@]}" ps -q walker)")"
+"${compose[@]}" logs --no-color walker | tail -20
+exit "$status"

@@ -1,0 +1,505 @@
+//! Map batches: publishing, re-fetching by id, and catching up on the walker.
+//!
+//! The server publishes each [`TerrainBatch`] as chunks on
+//! `tandem/<team>/server/terrain_batch` (`Block`, `DataLow`) followed by a small express
+//! [`BatchAnnounce`] on `tandem/<team>/server/batch_announce`, which it repeats
+//! periodically. Batches are not acknowledged: a walker that misses one (late start,
+//! partition, dropped chunk) notices a gap in the `base` chain or a newer announced id
+//! and fetches what it lacks from the queryable on `tandem/<team>/server/batches/*`
+//! ([`serve_batches`], [`fetch_batch`]); [`BatchFollower`] does that bookkeeping.
+
+use crate::LinkError;
+use crate::reliable::lock;
+use protocol::keys::{self, BatchQuery};
+use protocol::{
+    BatchAnnounce, BatchId, Chunk, ChunkOutcome, Reassembler, ReassemblerLimits, Seq, StreamKind,
+    TeamId, TerrainBatch, decode, encode, split,
+};
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+use zenoh::Session;
+use zenoh::bytes::ZBytes;
+use zenoh::handlers::FifoChannel;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::{ConsolidationMode, Query};
+use zenoh::sample::Sample;
+
+/// Error-reply payload meaning "no such batch".
+const NOT_FOUND: &str = "not_found";
+/// Replies buffered per fetch (a batch of 28 MiB in 32 KiB chunks is ~900).
+const FETCH_REPLY_QUEUE: usize = 2048;
+/// Queries buffered by the batch server.
+const QUERY_QUEUE: usize = 64;
+/// Chunk size of batch publications and replies.
+const BATCH_CHUNK_BYTES: usize = 32 << 10;
+
+/// A failure of the store behind [`serve_batches`] (for example the database).
+pub type StoreError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Where the server keeps published batches.
+pub trait BatchStore: Send + Sync + 'static {
+    /// The batch with `id`, `None` if there is none.
+    fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, StoreError>;
+    /// The newest batch id, `None` before the first batch.
+    fn latest(&self) -> Result<Option<BatchId>, StoreError>;
+}
+
+/// An in-memory [`BatchStore`] (for tests and for servers that persist elsewhere).
+#[derive(Default)]
+pub struct MemoryBatchStore {
+    batches: RwLock<BTreeMap<BatchId, TerrainBatch>>,
+}
+
+impl MemoryBatchStore {
+    pub fn insert(&self, batch: TerrainBatch) {
+        self.batches
+            .write()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .insert(batch.batch, batch);
+    }
+}
+
+impl BatchStore for MemoryBatchStore {
+    fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, StoreError> {
+        Ok(self
+            .batches
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .get(&id)
+            .cloned())
+    }
+
+    fn latest(&self) -> Result<Option<BatchId>, StoreError> {
+        Ok(self
+            .batches
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .keys()
+            .next_back()
+            .copied())
+    }
+}
+
+fn batch_frames(batch: &TerrainBatch) -> Result<Vec<ZBytes>, LinkError> {
+    let payload = encode(batch)?;
+    split(Seq(batch.batch.0), &payload, BATCH_CHUNK_BYTES)?
+        .iter()
+        .map(|chunk| encode(chunk).map(ZBytes::from).map_err(LinkError::from))
+        .collect()
+}
+
+/// The running batch queryable; dropping it stops answering.
+pub struct BatchServer {
+    task: JoinHandle<()>,
+}
+
+impl Drop for BatchServer {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// Answers `tandem/<team>/server/batches/<id>` and `.../latest` from `store`: the batch
+/// as chunk replies, or an error reply `not_found`.
+pub async fn serve_batches(
+    session: &Session,
+    team: &TeamId,
+    store: Arc<dyn BatchStore>,
+) -> Result<BatchServer, LinkError> {
+    let queryable = session
+        .declare_queryable(keys::batches_queryable(team))
+        .with(FifoChannel::new(QUERY_QUEUE))
+        .await?;
+    let task = tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            if let Err(e) = answer(&query, store.as_ref()).await {
+                tracing::warn!(selector = %query.selector(), "batch query not answered: {e}");
+            }
+        }
+    });
+    Ok(BatchServer { task })
+}
+
+async fn answer(query: &Query, store: &dyn BatchStore) -> Result<(), LinkError> {
+    let Some(what) = keys::parse_batch_query(query.key_expr().as_str()) else {
+        query.reply_err("bad batch query").await?;
+        return Ok(());
+    };
+    let id = match what {
+        BatchQuery::Id(id) => Some(id),
+        BatchQuery::Latest => store
+            .latest()
+            .map_err(|e| LinkError::Remote(e.to_string()))?,
+    };
+    let batch = match id {
+        Some(id) => store
+            .batch(id)
+            .map_err(|e| LinkError::Remote(e.to_string()))?,
+        None => None,
+    };
+    let Some(batch) = batch else {
+        query.reply_err(NOT_FOUND).await?;
+        return Ok(());
+    };
+    for frame in batch_frames(&batch)? {
+        query.reply(query.key_expr().clone(), frame).await?;
+    }
+    Ok(())
+}
+
+/// Fetches batch `id`. `Ok(None)`: the server has no such batch.
+///
+/// Errors: [`LinkError::NoReply`] if no server answered within `timeout`,
+/// [`LinkError::IncompleteReply`] if the reply was cut short or inconsistent.
+pub async fn fetch_batch(
+    session: &Session,
+    team: &TeamId,
+    id: BatchId,
+    timeout: Duration,
+) -> Result<Option<TerrainBatch>, LinkError> {
+    let batch = fetch(session, team, BatchQuery::Id(id), timeout).await?;
+    match batch {
+        Some(b) if b.batch != id => Err(LinkError::IncompleteReply),
+        other => Ok(other),
+    }
+}
+
+/// Fetches the newest batch; `Ok(None)` before the first one.
+pub async fn fetch_latest_batch(
+    session: &Session,
+    team: &TeamId,
+    timeout: Duration,
+) -> Result<Option<TerrainBatch>, LinkError> {
+    fetch(session, team, BatchQuery::Latest, timeout).await
+}
+
+async fn fetch(
+    session: &Session,
+    team: &TeamId,
+    query: BatchQuery,
+    timeout: Duration,
+) -> Result<Option<TerrainBatch>, LinkError> {
+    let replies = session
+        .get(keys::batch_query(team, query))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::DataLow)
+        // All chunk replies share one key; any consolidation would keep only one.
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .with(FifoChannel::new(FETCH_REPLY_QUEUE))
+        .await?;
+    let mut reassembler = Reassembler::<()>::new(ReassemblerLimits {
+        max_in_flight: 1,
+        ..ReassemblerLimits::default()
+    });
+    let mut answered = false;
+    while let Ok(reply) = replies.recv_async().await {
+        answered = true;
+        let sample = match reply.result() {
+            Ok(sample) => sample,
+            Err(err) if err.payload().to_bytes().as_ref() == NOT_FOUND.as_bytes() => {
+                return Ok(None);
+            }
+            Err(err) => {
+                return Err(LinkError::Remote(
+                    String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
+                ));
+            }
+        };
+        let chunk = decode::<Chunk>(&sample.payload().to_bytes())?;
+        if let ChunkOutcome::Complete(payload) = reassembler.accept((), chunk, Instant::now())? {
+            return Ok(Some(decode::<TerrainBatch>(&payload)?));
+        }
+    }
+    Err(if answered {
+        LinkError::IncompleteReply
+    } else {
+        LinkError::NoReply
+    })
+}
+
+/// Tuning of a [`BatchPublisher`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchPublisherOptions {
+    /// The latest id is announced again this often, so walkers notice what they missed.
+    pub announce_period: Duration,
+}
+
+impl Default for BatchPublisherOptions {
+    fn default() -> Self {
+        Self {
+            announce_period: Duration::from_secs(1),
+        }
+    }
+}
+
+/// Publishes new batches and announces the latest id.
+pub struct BatchPublisher {
+    batches: Publisher<'static>,
+    announce: Arc<Publisher<'static>>,
+    latest: Arc<Mutex<Option<BatchId>>>,
+    announce_task: JoinHandle<()>,
+}
+
+impl BatchPublisher {
+    pub async fn new(
+        session: &Session,
+        team: &TeamId,
+        options: BatchPublisherOptions,
+    ) -> Result<Self, LinkError> {
+        let batches = session
+            .declare_publisher(keys::server_stream(team, StreamKind::TerrainBatch))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::DataLow)
+            .await?;
+        let announce = Arc::new(
+            session
+                .declare_publisher(keys::server_stream(team, StreamKind::BatchAnnounce))
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::Data)
+                .express(true)
+                .await?,
+        );
+        let latest = Arc::new(Mutex::new(None));
+        let announce_task = tokio::spawn(announce_loop(
+            announce.clone(),
+            latest.clone(),
+            options.announce_period,
+        ));
+        Ok(Self {
+            batches,
+            announce,
+            latest,
+            announce_task,
+        })
+    }
+
+    /// Publishes `batch` (chunked, blocking under congestion), then announces it.
+    /// Store the batch (for [`serve_batches`]) before publishing it.
+    pub async fn publish(&self, batch: &TerrainBatch) -> Result<(), LinkError> {
+        for frame in batch_frames(batch)? {
+            self.batches.put(frame).await?;
+        }
+        *lock(&self.latest) = Some(batch.batch);
+        self.announce
+            .put(encode(&BatchAnnounce {
+                latest: batch.batch,
+            })?)
+            .await?;
+        Ok(())
+    }
+}
+
+impl Drop for BatchPublisher {
+    fn drop(&mut self) {
+        self.announce_task.abort();
+    }
+}
+
+async fn announce_loop(
+    announce: Arc<Publisher<'static>>,
+    latest: Arc<Mutex<Option<BatchId>>>,
+    period: Duration,
+) {
+    let mut ticker = tokio::time::interval(period.max(Duration::from_millis(10)));
+    loop {
+        ticker.tick().await;
+        let Some(latest) = *lock(&latest) else {
+            continue;
+        };
+        let result = match encode(&BatchAnnounce { latest }) {
+            Ok(bytes) => announce.put(bytes).await.map_err(LinkError::from),
+            Err(e) => Err(e.into()),
+        };
+        if let Err(e) = result {
+            tracing::warn!("batch announce failed: {e}");
+        }
+    }
+}
+
+/// What a walker hears from the server.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BatchEvent {
+    Batch(TerrainBatch),
+    Announce(BatchId),
+}
+
+/// Live batches and announcements, decoded and validated (invalid data is logged and
+/// dropped).
+pub struct BatchSubscriber {
+    events: mpsc::Receiver<BatchEvent>,
+    intake_task: JoinHandle<()>,
+    _batches: Subscriber<()>,
+    _announces: Subscriber<()>,
+}
+
+impl BatchSubscriber {
+    pub async fn recv(&mut self) -> Option<BatchEvent> {
+        self.events.recv().await
+    }
+}
+
+impl Drop for BatchSubscriber {
+    fn drop(&mut self) {
+        self.intake_task.abort();
+    }
+}
+
+/// Subscribes to a team's batches and announcements. `queue` bounds the samples held
+/// between Zenoh and the decoder; a dropped sample is repaired by [`BatchFollower`].
+pub async fn subscribe_batches(
+    session: &Session,
+    team: &TeamId,
+    queue: usize,
+) -> Result<BatchSubscriber, LinkError> {
+    let (raw_tx, mut raw_rx) = mpsc::channel::<Vec<u8>>(queue.max(1));
+    let (event_tx, events) = mpsc::channel(queue.max(1));
+    let batches = session
+        .declare_subscriber(keys::server_stream(team, StreamKind::TerrainBatch))
+        .callback(move |sample: Sample| {
+            if raw_tx
+                .try_send(sample.payload().to_bytes().into_owned())
+                .is_err()
+            {
+                tracing::warn!("batch chunk dropped: queue full (will be re-fetched)");
+            }
+        })
+        .await?;
+    let announce_tx = event_tx.clone();
+    let announces = session
+        .declare_subscriber(keys::server_stream(team, StreamKind::BatchAnnounce))
+        .callback(move |sample: Sample| {
+            match decode::<BatchAnnounce>(&sample.payload().to_bytes()) {
+                Ok(a) => {
+                    // A full queue means the consumer is behind; the next announce repeats it.
+                    let _ = announce_tx.try_send(BatchEvent::Announce(a.latest));
+                }
+                Err(e) => tracing::warn!("invalid batch announce dropped: {e}"),
+            }
+        })
+        .await?;
+    let intake_task = tokio::spawn(async move {
+        let mut reassembler = Reassembler::<()>::new(ReassemblerLimits::default());
+        while let Some(bytes) = raw_rx.recv().await {
+            let outcome = decode::<Chunk>(&bytes)
+                .map_err(LinkError::from)
+                .and_then(|chunk| Ok(reassembler.accept((), chunk, Instant::now())?));
+            let batch = match outcome {
+                Ok(ChunkOutcome::Complete(payload)) => decode::<TerrainBatch>(&payload),
+                Ok(_) => continue,
+                Err(e) => {
+                    tracing::warn!("invalid batch chunk dropped: {e}");
+                    continue;
+                }
+            };
+            match batch {
+                Ok(batch) => {
+                    if event_tx.send(BatchEvent::Batch(batch)).await.is_err() {
+                        return;
+                    }
+                }
+                Err(e) => tracing::warn!("invalid terrain batch dropped: {e}"),
+            }
+        }
+    });
+    Ok(BatchSubscriber {
+        events,
+        intake_task,
+        _batches: batches,
+        _announces: announces,
+    })
+}
+
+/// Walker-side bookkeeping: which batch was applied last, and which batches to apply
+/// next, fetching missed ones so they come in chain order.
+///
+/// A batch is applied when its `base` is at or before the applied one (`None`: a full
+/// batch since the empty map). Otherwise the missing bases are fetched until the chain
+/// reaches what was applied. Re-applying the cells of an older base is harmless: a later
+/// batch carries the newer values.
+pub struct BatchFollower {
+    session: Session,
+    team: TeamId,
+    applied: Option<BatchId>,
+    fetch_timeout: Duration,
+}
+
+impl BatchFollower {
+    /// `applied`: the last batch already applied (for example restored from disk).
+    pub fn new(
+        session: Session,
+        team: TeamId,
+        applied: Option<BatchId>,
+        fetch_timeout: Duration,
+    ) -> Self {
+        Self {
+            session,
+            team,
+            applied,
+            fetch_timeout,
+        }
+    }
+
+    pub fn applied(&self) -> Option<BatchId> {
+        self.applied
+    }
+
+    /// A live batch arrived: the batches to apply now, oldest first (empty if it is
+    /// not new). On error nothing is marked applied; the next event retries.
+    pub async fn on_batch(&mut self, batch: TerrainBatch) -> Result<Vec<TerrainBatch>, LinkError> {
+        if self.is_applied(batch.batch) {
+            return Ok(Vec::new());
+        }
+        self.catch_up(batch).await
+    }
+
+    /// The server announced `latest`: fetches and returns what is missing, oldest first.
+    pub async fn on_announce(&mut self, latest: BatchId) -> Result<Vec<TerrainBatch>, LinkError> {
+        if self.is_applied(latest) {
+            return Ok(Vec::new());
+        }
+        let newest = self.fetch(latest).await?;
+        self.catch_up(newest).await
+    }
+
+    /// Dispatches a [`BatchEvent`].
+    pub async fn on_event(&mut self, event: BatchEvent) -> Result<Vec<TerrainBatch>, LinkError> {
+        match event {
+            BatchEvent::Batch(batch) => self.on_batch(batch).await,
+            BatchEvent::Announce(latest) => self.on_announce(latest).await,
+        }
+    }
+
+    fn is_applied(&self, id: BatchId) -> bool {
+        self.applied.is_some_and(|applied| id <= applied)
+    }
+
+    async fn fetch(&self, id: BatchId) -> Result<TerrainBatch, LinkError> {
+        fetch_batch(&self.session, &self.team, id, self.fetch_timeout)
+            .await?
+            .ok_or(LinkError::MissingBatch(id))
+    }
+
+    async fn catch_up(&mut self, newest: TerrainBatch) -> Result<Vec<TerrainBatch>, LinkError> {
+        let mut chain = vec![newest];
+        // Terminates: validation guarantees base < batch, so ids strictly decrease.
+        while let Some(base) = chain
+            .last()
+            .and_then(|b| b.base)
+            .filter(|&b| !self.is_applied(b))
+        {
+            let older = self.fetch(base).await?;
+            chain.push(older);
+        }
+        chain.reverse();
+        if chain.len() > 1 {
+            tracing::info!(from = ?self.applied, to = ?chain.last().map(|b| b.batch), fetched = chain.len() - 1, "caught up on missed batches");
+        }
+        self.applied = chain.last().map(|b| b.batch);
+        Ok(chain)
+    }
+}

@@ -1,0 +1,56 @@
+//! Flags every Tandem program shares: how it joins the team (Zenoh endpoints, team id)
+//! and which clock it runs on. Each program flattens [`TeamArgs`] into its own flags.
+
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use protocol::TeamId;
+
+use crate::{Clock, LinkConfig, LinkError, Mode};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct TeamArgs {
+    /// Zenoh endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Team name: the first level of every key, so several teams can share a network.
+    #[arg(long, default_value = "demo")]
+    pub team: String,
+    /// Simulated seconds per wall second; 1 on real robots.
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+    /// UNIX time (s) at which simulated time is 0; processes given the same value share
+    /// one simulated time. Default: when this process starts.
+    #[arg(long = "epoch-unix-s")]
+    pub epoch_unix_s: Option<f64>,
+}
+
+impl TeamArgs {
+    pub fn team_id(&self) -> Result<TeamId, LinkError> {
+        TeamId::new(self.team.clone()).map_err(|e| LinkError::Config(format!("--team: {e}")))
+    }
+
+    /// The Zenoh section for a program whose natural role is `mode`.
+    pub fn link_config(&self, mode: Mode) -> LinkConfig {
+        LinkConfig { mode, listen: self.listen.clone(), connect: self.connect.clone() }
+    }
+
+    /// The scaled clock these flags describe.
+    pub fn clock(&self) -> Result<Clock, LinkError> {
+        let epoch = match self.epoch_unix_s {
+            Some(s) if s.is_finite() && s >= 0.0 => UNIX_EPOCH + Duration::from_secs_f64(s),
+            Some(s) => return Err(LinkError::Config(format!("--epoch-unix-s {s} is not a time"))),
+            None => SystemTime::now(),
+        };
+        Clock::scaled(epoch, self.rate)
+    }
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`, zenoh's own chatter at `warn`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}

@@ -1,0 +1,332 @@
+//! Exact capsule queries on a traversability grid in O(rows) instead of O(cells).
+//!
+//! A capsule (the convex hull of the footprint circles at both ends of an edge) meets each
+//! grid row in one contiguous run of cells, because the capsule is convex. Per row we
+//! compute that run analytically, snap its ends with the exact predicate that
+//! [`GridGeometry::cells_in_capsule`] uses (cell centre within `radius` of the segment), and
+//! read the number of blocked cells and the traversability sum of the run from row prefix
+//! sums. The result is cell-for-cell the same set as `cells_in_capsule`; a row with a blocked
+//! cell ends the query early. A distance transform to the nearest blocked cell would make the
+//! validity test similarly cheap, but it cannot give the traversability sum the cost needs and
+//! is exact only at cell centres; row sums give both, exactly.
+
+use std::ops::ControlFlow;
+
+use nalgebra::Point2;
+use terrain::grid::{Grid, GridGeometry, segment_distance_squared};
+
+/// Number of cells and summed traversability inside a capsule that has no blocked cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CapsuleStats {
+    pub cell_count: u32,
+    pub traversability_sum: f64,
+}
+
+/// Row prefix sums of the blocked mask and of the effective traversability of a grid.
+#[derive(Debug, Clone)]
+pub struct FootprintIndex {
+    geometry: GridGeometry,
+    /// `rows × (cols + 1)`: number of blocked cells left of each column boundary.
+    blocked_prefix: Vec<u32>,
+    /// `rows × (cols + 1)`: summed effective traversability left of each column boundary.
+    traversability_prefix: Vec<f64>,
+}
+
+impl FootprintIndex {
+    /// Builds the sums in O(cells). NaN cells count as `unknown_traversability`; values are
+    /// clamped to [0, 1]; a cell is blocked when its effective value is `<= min_traversability`.
+    pub fn new(grid: &Grid<f32>, unknown_traversability: f32, min_traversability: f32) -> Self {
+        let geometry = *grid.geometry();
+        let stride = geometry.cols as usize + 1;
+        let mut blocked_prefix = Vec::with_capacity(geometry.rows as usize * stride);
+        let mut traversability_prefix = Vec::with_capacity(geometry.rows as usize * stride);
+        for row in grid.as_slice().chunks_exact(geometry.cols.max(1) as usize) {
+            let (mut blocked, mut sum) = (0u32, 0.0f64);
+            blocked_prefix.push(0);
+            traversability_prefix.push(0.0);
+            for &value in row {
+                let effective = effective_traversability(value, unknown_traversability);
+                blocked += u32::from(effective <= min_traversability);
+                sum += f64::from(effective);
+                blocked_prefix.push(blocked);
+                traversability_prefix.push(sum);
+            }
+        }
+        Self {
+            geometry,
+            blocked_prefix,
+            traversability_prefix,
+        }
+    }
+
+    pub fn geometry(&self) -> &GridGeometry {
+        &self.geometry
+    }
+
+    /// `true` when no cell whose centre lies within `radius_m` of segment `a`–`b` is blocked.
+    /// Does not check that the capsule lies inside the grid.
+    pub fn capsule_is_free(&self, a: Point2<f64>, b: Point2<f64>, radius_m: f64) -> bool {
+        self.for_each_row_run(a, b, radius_m, |offset, lo, hi| {
+            if self.blocked_prefix[offset + hi + 1] > self.blocked_prefix[offset + lo] {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
+        .is_continue()
+    }
+
+    /// Cell count and traversability sum of the capsule, or `None` if a cell in it is blocked.
+    pub fn capsule_stats(
+        &self,
+        a: Point2<f64>,
+        b: Point2<f64>,
+        radius_m: f64,
+    ) -> Option<CapsuleStats> {
+        let mut stats = CapsuleStats {
+            cell_count: 0,
+            traversability_sum: 0.0,
+        };
+        let flow = self.for_each_row_run(a, b, radius_m, |offset, lo, hi| {
+            if self.blocked_prefix[offset + hi + 1] > self.blocked_prefix[offset + lo] {
+                return ControlFlow::Break(());
+            }
+            stats.cell_count += (hi + 1 - lo) as u32;
+            stats.traversability_sum += self.traversability_prefix[offset + hi + 1]
+                - self.traversability_prefix[offset + lo];
+            ControlFlow::Continue(())
+        });
+        flow.is_continue().then_some(stats)
+    }
+
+    /// Calls `f(row_offset, first_col, last_col)` for every row's run of capsule cells.
+    fn for_each_row_run(
+        &self,
+        a: Point2<f64>,
+        b: Point2<f64>,
+        radius_m: f64,
+        mut f: impl FnMut(usize, usize, usize) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
+        let geo = &self.geometry;
+        let r = nalgebra::Vector2::new(radius_m, radius_m);
+        let min = Point2::new(a.x.min(b.x), a.y.min(b.y));
+        let max = Point2::new(a.x.max(b.x), a.y.max(b.y));
+        let rect = geo.rect_covering(min - r, max + r);
+        let stride = geo.cols as usize + 1;
+        for row in rect.min.row..rect.max.row {
+            let y = geo.origin_m[1] + (f64::from(row) + 0.5) * geo.resolution_m;
+            if let Some((lo, hi)) = self.row_run(a, b, radius_m, row, y) {
+                f(row as usize * stride, lo, hi)?;
+            }
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// First and last column of `row` whose centres lie within `radius_m` of the segment.
+    fn row_run(
+        &self,
+        a: Point2<f64>,
+        b: Point2<f64>,
+        radius_m: f64,
+        row: u32,
+        y: f64,
+    ) -> Option<(usize, usize)> {
+        let geo = &self.geometry;
+        let (x_lo, x_hi) = capsule_row_interval(a, b, radius_m, y)?;
+        let to_col = |x: f64| (x - geo.origin_m[0]) / geo.resolution_m - 0.5;
+        let last = i64::from(geo.cols) - 1;
+        let mut lo = (to_col(x_lo).ceil() as i64).max(0);
+        let mut hi = (to_col(x_hi).floor() as i64).min(last);
+        let r2 = radius_m * radius_m;
+        let inside = |col: i64| {
+            let centre = geo.center_of(terrain::CellIndex::new(col as u32, row));
+            segment_distance_squared(centre, a, b) <= r2
+        };
+        // Snap both ends to the exact predicate (rounding at ties only moves them by a cell).
+        while lo > 0 && lo <= last + 1 && inside(lo - 1) {
+            lo -= 1;
+        }
+        while lo <= hi && !inside(lo) {
+            lo += 1;
+        }
+        while hi >= -1 && hi < last && inside(hi + 1) {
+            hi += 1;
+        }
+        while hi >= lo && !inside(hi) {
+            hi -= 1;
+        }
+        (lo <= hi).then_some((lo as usize, hi as usize))
+    }
+}
+
+/// The traversability the planner uses for a stored value: unknown for NaN, else clamped.
+#[inline]
+pub fn effective_traversability(value: f32, unknown_traversability: f32) -> f32 {
+    if value.is_nan() {
+        unknown_traversability
+    } else {
+        value.clamp(0.0, 1.0)
+    }
+}
+
+/// The x-interval where the horizontal line at `y` meets the capsule around `a`–`b`.
+///
+/// The capsule is the union of the two end discs and the band of points that project onto the
+/// segment within `radius_m`; all three are convex and their union is convex, so the hull of
+/// the three line intersections is the exact intersection.
+fn capsule_row_interval(
+    a: Point2<f64>,
+    b: Point2<f64>,
+    radius_m: f64,
+    y: f64,
+) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for c in [a, b] {
+        let dy = y - c.y;
+        let w2 = radius_m * radius_m - dy * dy;
+        if w2 >= 0.0 {
+            let w = w2.sqrt();
+            lo = lo.min(c.x - w);
+            hi = hi.max(c.x + w);
+        }
+    }
+    let d = b - a;
+    let length = d.norm();
+    if length > 0.0 {
+        let u = d / length;
+        let dy = y - a.y;
+        // In local x' = x − a.x: |x'·u.y − dy·u.x| ≤ r (band width), 0 ≤ x'·u.x + dy·u.y ≤ L.
+        let band = clip(
+            (f64::NEG_INFINITY, f64::INFINITY),
+            u.y,
+            -dy * u.x,
+            -radius_m,
+            radius_m,
+        )
+        .and_then(|iv| clip(iv, u.x, dy * u.y, 0.0, length));
+        if let Some((b_lo, b_hi)) = band {
+            lo = lo.min(a.x + b_lo);
+            hi = hi.max(a.x + b_hi);
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// Intersects `interval` with `{x : lo ≤ coef·x + offset ≤ hi}`.
+fn clip(interval: (f64, f64), coef: f64, offset: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
+    let (mut x_lo, mut x_hi) = interval;
+    if coef.abs() < 1e-12 {
+        if offset < lo || offset > hi {
+            return None;
+        }
+    } else {
+        let (p, q) = ((lo - offset) / coef, (hi - offset) / coef);
+        x_lo = x_lo.max(p.min(q));
+        x_hi = x_hi.min(p.max(q));
+    }
+    (x_lo <= x_hi).then_some((x_lo, x_hi))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_grid(rng: &mut ChaCha8Rng) -> Grid<f32> {
+        let res = rng.random_range(0.03..0.1);
+        let geo = GridGeometry::covering(
+            Point2::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)),
+            Point2::new(rng.random_range(3.0..6.0), rng.random_range(3.0..6.0)),
+            res,
+        );
+        let blocked_fraction = rng.random_range(0.0..0.02);
+        let mut grid = Grid::filled(geo, 1.0f32);
+        for v in grid.as_mut_slice() {
+            let u: f64 = rng.random();
+            *v = if u < blocked_fraction {
+                0.0
+            } else if u < 0.05 {
+                f32::NAN
+            } else {
+                rng.random_range(0.2..1.0)
+            };
+        }
+        grid
+    }
+
+    /// Brute force: every cell of the grid tested against the segment distance.
+    fn brute(grid: &Grid<f32>, a: Point2<f64>, b: Point2<f64>, r: f64) -> Option<CapsuleStats> {
+        let geo = grid.geometry();
+        let mut stats = CapsuleStats {
+            cell_count: 0,
+            traversability_sum: 0.0,
+        };
+        for c in geo.bounds().iter() {
+            if segment_distance_squared(geo.center_of(c), a, b) <= r * r {
+                let v = effective_traversability(grid[c], 0.1);
+                if v <= 0.05 {
+                    return None;
+                }
+                stats.cell_count += 1;
+                stats.traversability_sum += f64::from(v);
+            }
+        }
+        Some(stats)
+    }
+
+    #[test]
+    fn capsule_queries_equal_brute_force_on_random_grids() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (mut free, mut blocked) = (0, 0);
+        for _ in 0..40 {
+            let grid = random_grid(&mut rng);
+            let index = FootprintIndex::new(&grid, 0.1, 0.05);
+            for _ in 0..60 {
+                // Segments may start or end outside the grid and may be degenerate.
+                let p = |rng: &mut ChaCha8Rng| {
+                    Point2::new(rng.random_range(-3.0..7.0), rng.random_range(-3.0..7.0))
+                };
+                let a = p(&mut rng);
+                let b = if rng.random_bool(0.1) { a } else { p(&mut rng) };
+                let r = rng.random_range(0.05..0.6);
+                let expected = brute(&grid, a, b, r);
+                let got = index.capsule_stats(a, b, r);
+                assert_eq!(index.capsule_is_free(a, b, r), expected.is_some());
+                match (expected, got) {
+                    (None, None) => blocked += 1,
+                    (Some(e), Some(g)) => {
+                        assert_eq!(e.cell_count, g.cell_count, "a {a:?} b {b:?} r {r}");
+                        assert!((e.traversability_sum - g.traversability_sum).abs() < 1e-6);
+                        free += 1;
+                    }
+                    (e, g) => panic!("mismatch a {a:?} b {b:?} r {r}: brute {e:?} fast {g:?}"),
+                }
+            }
+        }
+        // Both outcomes must be exercised for the comparison to mean anything.
+        assert!(free > 300 && blocked > 300, "free {free} blocked {blocked}");
+    }
+
+    #[test]
+    fn axis_aligned_segments_match_brute_force() {
+        let geo = GridGeometry::covering(Point2::new(0.0, 0.0), Point2::new(2.0, 2.0), 0.05);
+        let mut grid = Grid::filled(geo, 0.5f32);
+        grid[terrain::CellIndex::new(20, 20)] = 0.0;
+        let index = FootprintIndex::new(&grid, 0.1, 0.05);
+        for (a, b) in [
+            (Point2::new(0.3, 1.0), Point2::new(1.7, 1.0)),
+            (Point2::new(1.0, 0.3), Point2::new(1.0, 1.7)),
+            (Point2::new(0.3, 0.5), Point2::new(1.7, 0.5)),
+            (Point2::new(0.5, 0.3), Point2::new(0.5, 1.7)),
+        ] {
+            for r in [0.1, 0.3, 0.47, 0.5] {
+                assert_eq!(
+                    index.capsule_stats(a, b, r),
+                    brute(&grid, a, b, r),
+                    "{a:?} {b:?} {r}"
+                );
+            }
+        }
+    }
+}

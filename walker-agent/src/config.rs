@@ -1,0 +1,68 @@
+//! The walker's typed configuration; defaults suit the bundled scenarios.
+
+use navigation::FollowerConfig;
+use serde::{Deserialize, Serialize};
+use terrain::TraversabilityParams;
+
+use crate::navigator::NavigatorConfig;
+
+/// How the walker's start relates to the drone's flight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// The drone covers everything first; the walker starts on the complete map.
+    Sequential,
+    /// The walker starts on the first terrain batch and plans through unknown cells.
+    Concurrent,
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Sequential => "sequential",
+            Mode::Concurrent => "concurrent",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WalkerConfig {
+    pub mode: Mode,
+    pub seed: u64,
+    pub control_period_s: f64,
+    pub laser_period_s: f64,
+    pub laser_enabled: bool,
+    /// The walker stands still when its newest terrain is older than this.
+    pub max_map_age_s: f64,
+    /// The follower stops within this distance of the goal (its own estimate).
+    pub goal_tolerance_m: f64,
+    /// A run succeeds when the true position ends within this distance of the goal.
+    pub success_radius_m: f64,
+    /// Walking time after which the mission counts as failed.
+    pub time_limit_s: f64,
+    pub patch_period_s: f64,
+    pub traversability: TraversabilityParams,
+    pub navigator: NavigatorConfig,
+    pub follower: FollowerConfig,
+}
+
+impl Default for WalkerConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Concurrent,
+            seed: 1,
+            control_period_s: 0.01,
+            laser_period_s: 0.1,
+            laser_enabled: true,
+            max_map_age_s: 0.5,
+            goal_tolerance_m: 0.15,
+            success_radius_m: 0.3,
+            time_limit_s: 400.0,
+            patch_period_s: 0.5,
+            traversability: TraversabilityParams::default(),
+            navigator: NavigatorConfig::default(),
+            follower: FollowerConfig::default(),
+        }
+    }
+}

@@ -1,0 +1,204 @@
+//! When to plan and which plan to walk: replanning on a period and when the map changes
+//! along the path, warm-started with the previous path, trimmed by the 90° rule.
+//!
+//! Plans live in the map frame. The caller moves them into the odometry frame for the
+//! follower, so a map correction moves the plan and never the control-frame pose.
+
+use nalgebra::Point2;
+use navigation::{
+    Cost, OptimizationObjective, PlannerStatus, RrtStar, RrtStarConfig, StateValidityChecker,
+    Termination, TraversabilityCost, TraversabilityParams as FootprintParams, path_cost,
+    trim_passed_poses,
+};
+use serde::{Deserialize, Serialize};
+use terrain::{CellRect, Grid};
+
+/// Which planner the walker uses; `StraightLine` is the control that ignores the map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlannerKind {
+    RrtStar,
+    StraightLine,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavigatorConfig {
+    pub planner: PlannerKind,
+    pub replan_period_s: f64,
+    /// Iteration budget of a plan (not a time budget: verdicts must not depend on load).
+    pub iterations: usize,
+    pub rrt: RrtStarConfig,
+    pub footprint: FootprintParams,
+    /// How far to look for a valid start when the footprint at the robot touches a
+    /// blocked cell (a fresh laser return, an edge the robot stands close to).
+    pub start_search_radius_m: f64,
+}
+
+impl Default for NavigatorConfig {
+    fn default() -> Self {
+        Self {
+            planner: PlannerKind::RrtStar,
+            replan_period_s: 2.0,
+            iterations: 4000,
+            rrt: RrtStarConfig::default(),
+            footprint: FootprintParams::default(),
+            start_search_radius_m: 0.25,
+        }
+    }
+}
+
+/// What one planning round decided.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlanDecision {
+    /// The new plan replaces the old one (`changed` when the route differs).
+    Adopted { cost: Cost, changed: bool },
+    /// The current path is still valid and no worse than the new plan.
+    Kept,
+    /// No valid path from here; the walker must stand still.
+    NoPath(PlannerStatus),
+}
+
+/// Planning state of one walker.
+pub struct Navigator {
+    config: NavigatorConfig,
+    goal: Point2<f64>,
+    path_in_map: Vec<Point2<f64>>,
+    last_plan_s: Option<f64>,
+    rounds: u64,
+    replans: u32,
+}
+
+impl Navigator {
+    pub fn new(config: NavigatorConfig, goal: Point2<f64>) -> Self {
+        Self { config, goal, path_in_map: Vec::new(), last_plan_s: None, rounds: 0, replans: 0 }
+    }
+
+    pub fn path_in_map(&self) -> &[Point2<f64>] {
+        &self.path_in_map
+    }
+
+    pub fn replans(&self) -> u32 {
+        self.replans
+    }
+
+    /// True when a planning round is due: no plan yet, the period elapsed, or the map
+    /// changed under the current path so that it is no longer valid.
+    pub fn is_due(&self, now_s: f64, changed: CellRect, cost: &TraversabilityCost) -> bool {
+        let Some(last) = self.last_plan_s else { return true };
+        if self.path_in_map.is_empty() || now_s - last >= self.config.replan_period_s {
+            return true;
+        }
+        !changed.is_empty()
+            && touches(&self.path_in_map, changed, cost)
+            && !path_is_valid(cost, &self.path_in_map)
+    }
+
+    /// Plans from `robot_in_map` and adopts the new plan when the old one is invalid or
+    /// the new one is cheaper on the current map.
+    pub fn plan(&mut self, now_s: f64, robot_in_map: Point2<f64>, cost: &TraversabilityCost) -> PlanDecision {
+        self.last_plan_s = Some(now_s);
+        self.rounds += 1;
+        if self.config.planner == PlannerKind::StraightLine {
+            let first = self.path_in_map.is_empty();
+            self.path_in_map = vec![robot_in_map, self.goal];
+            return PlanDecision::Adopted { cost: Cost(0.0), changed: first };
+        }
+        let old = self.current_from(robot_in_map);
+        let old_cost = old.as_deref().and_then(|p| path_cost(cost, p));
+        let fresh = self.fresh_plan(robot_in_map, old.as_deref(), cost);
+        match (fresh, old_cost) {
+            (Ok((_, new_cost)), Some(kept)) if new_cost.0 >= kept.0 * 0.98 => PlanDecision::Kept,
+            (Ok((path, new_cost)), _) => {
+                let changed = !self.path_in_map.is_empty();
+                if changed {
+                    self.replans += 1;
+                }
+                self.path_in_map = path;
+                PlanDecision::Adopted { cost: new_cost, changed }
+            }
+            (Err(_), Some(_)) => PlanDecision::Kept,
+            (Err(status), None) => {
+                self.path_in_map.clear();
+                PlanDecision::NoPath(status)
+            }
+        }
+    }
+
+    /// The current path from the robot on, with passed poses trimmed (90° rule).
+    fn current_from(&self, robot: Point2<f64>) -> Option<Vec<Point2<f64>>> {
+        if self.path_in_map.len() < 2 {
+            return None;
+        }
+        let rest = trim_passed_poses(&self.path_in_map, robot);
+        let mut path = Vec::with_capacity(rest.len() + 1);
+        path.push(robot);
+        path.extend(rest.iter().copied().filter(|p| (p - robot).norm() > 1e-6));
+        (path.len() >= 2).then_some(path)
+    }
+
+    fn fresh_plan(
+        &self,
+        robot: Point2<f64>,
+        warm_start: Option<&[Point2<f64>]>,
+        cost: &TraversabilityCost,
+    ) -> Result<(Vec<Point2<f64>>, Cost), PlannerStatus> {
+        let start = self.valid_start(robot, cost).ok_or(PlannerStatus::InvalidStart)?;
+        let config = RrtStarConfig { seed: self.config.rrt.seed.wrapping_add(self.rounds), ..self.config.rrt };
+        let planner = RrtStar::new(cost, cost, cost.sampling_bounds(), config)
+            .map_err(|_| PlannerStatus::InvalidStart)?;
+        let warm: Option<Vec<Point2<f64>>> = warm_start.map(|p| p[1..].to_vec());
+        let plan = planner.plan_from(start, self.goal, warm.as_deref(), &Termination::iterations(self.config.iterations));
+        if plan.status != PlannerStatus::ExactSolution {
+            return Err(plan.status);
+        }
+        let mut path = plan.path;
+        if start != robot {
+            path.insert(0, robot);
+        }
+        let total = path_cost(cost, &path).unwrap_or(plan.cost);
+        Ok((path, total))
+    }
+
+    /// The robot's own position when its footprint is valid, else the nearest valid
+    /// position within the search radius that it can step to.
+    fn valid_start(&self, robot: Point2<f64>, cost: &TraversabilityCost) -> Option<Point2<f64>> {
+        if cost.is_valid(robot) {
+            return Some(robot);
+        }
+        let step = cost.geometry().resolution_m;
+        let rings = (self.config.start_search_radius_m / step).ceil() as usize;
+        (1..=rings).find_map(|ring| {
+            let r = ring as f64 * step;
+            let n = (ring * 8).max(8);
+            (0..n)
+                .map(|k| {
+                    let a = k as f64 / n as f64 * std::f64::consts::TAU;
+                    robot + nalgebra::Vector2::new(a.cos(), a.sin()) * r
+                })
+                .find(|p| cost.is_valid(*p))
+        })
+    }
+}
+
+fn path_is_valid<O: OptimizationObjective>(objective: &O, path: &[Point2<f64>]) -> bool {
+    path.windows(2).all(|w| objective.edge_cost(w[0], w[1]).is_some())
+}
+
+/// Whether the changed rectangle comes within a footprint of any path edge.
+fn touches(path: &[Point2<f64>], changed: CellRect, cost: &TraversabilityCost) -> bool {
+    let g = cost.geometry();
+    let r = cost.params().footprint_radius_m + g.resolution_m;
+    let lo = g.center_of(changed.min);
+    let hi = g.center_of(terrain::CellIndex::new(changed.max.col.saturating_sub(1), changed.max.row.saturating_sub(1)));
+    path.windows(2).any(|w| {
+        let (min_x, max_x) = (w[0].x.min(w[1].x) - r, w[0].x.max(w[1].x) + r);
+        let (min_y, max_y) = (w[0].y.min(w[1].y) - r, w[0].y.max(w[1].y) + r);
+        !(hi.x < min_x || lo.x > max_x || hi.y < min_y || lo.y > max_y)
+    })
+}
+
+/// The traversability layer the planner reads.
+pub fn planning_cost(traversability: &Grid<f32>, footprint: FootprintParams) -> Option<TraversabilityCost> {
+    TraversabilityCost::new(traversability, footprint).ok()
+}

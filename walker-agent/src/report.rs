@@ -1,0 +1,73 @@
+//! The mission report: what a person or a test needs to judge a run, measured against
+//! the simulator's ground truth. A field whose part does not exist is left out.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// `report.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct MissionReport {
+    pub scenario: String,
+    pub seed: u64,
+    pub mode: String,
+    /// Goal reached within the tolerance, no fall, no collision.
+    pub success: bool,
+    pub reached_goal: bool,
+    pub falls: u32,
+    pub collisions: u32,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub walker: WalkerSummary,
+    pub map: MapSummary,
+    pub events: Vec<MissionEvent>,
+    /// Bytes and messages per stream, keyed by stream name (`drone/depth`, …).
+    pub network: BTreeMap<String, StreamSummary>,
+    /// Controls switched off or replaced for this run (`walker_laser: off`, …).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty", default)]
+    pub controls: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct WalkerSummary {
+    pub path_length_m: f64,
+    /// Shortest feasible path for the footprint on ground-truth terrain.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub optimal_length_m: Option<f64>,
+    pub replans: u32,
+    /// Smallest distance from the walker's centre to untraversable ground truth.
+    pub min_clearance_m: f64,
+    pub final_distance_to_goal_m: f64,
+    pub batches_received: u32,
+    pub batches_fetched: u32,
+    pub stopped_for_stale_map_s: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct MapSummary {
+    /// Fraction of ground-truth traversable cells that hold data in the walker's map.
+    pub coverage: f64,
+    /// RMSE of measured heights against ground truth.
+    pub elevation_rmse_m: f64,
+    pub measured_cells: u64,
+}
+
+/// Something that happened, at simulated time `t_s`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissionEvent {
+    pub t_s: f64,
+    pub kind: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StreamSummary {
+    pub messages: u64,
+    pub bytes: u64,
+    #[serde(skip_serializing_if = "is_zero", default)]
+    pub resends: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}

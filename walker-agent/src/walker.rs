@@ -1,0 +1,358 @@
+//! One walker, stepped in simulated time: laser mapping, traversability, planning,
+//! following and locomotion. No networking here: the runtime feeds server batches in and
+//! takes laser patches out, so the whole loop can be driven by a test.
+
+use nalgebra::{Isometry3, Point2};
+use navigation::{FollowStatus, PathFollower, Pose2, VelocityCommand};
+use protocol::TerrainBatch;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use terrain::{RangeNoiseModel, RangeScan};
+
+use crate::body::{SimulatedWalker, StepOutcome};
+use crate::config::WalkerConfig;
+use crate::local_map::LocalTerrain;
+use crate::navigator::{Navigator, PlanDecision, planning_cost};
+use crate::pose::{PoseEstimate, PoseSource};
+use crate::output::RunArtifacts;
+use crate::recorder::Recorder;
+use crate::report::{MissionReport, WalkerSummary};
+use crate::scoring::GroundTruth;
+
+/// Where the walker is in its mission.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Waiting for the map it needs to start (first batch, or the drone's full coverage).
+    WaitingForMap,
+    Walking,
+    /// Standing still because its map is older than the bound.
+    StoppedStaleMap,
+    Finished(Outcome),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    ReachedGoal,
+    Fell,
+    Collided,
+    TimedOut,
+}
+
+/// The walker's whole onboard loop plus its simulated body.
+pub struct Walker {
+    config: WalkerConfig,
+    body: SimulatedWalker,
+    pose_source: Box<dyn PoseSource + Send>,
+    terrain: LocalTerrain,
+    navigator: Navigator,
+    follower: PathFollower,
+    recorder: Recorder,
+    phase: Phase,
+    now_s: f64,
+    walking_since_s: Option<f64>,
+    last_laser_s: f64,
+    next_laser_s: f64,
+    rng: ChaCha8Rng,
+    map_complete: bool,
+    batches_received: u32,
+    elevation_at_start: Option<terrain::Grid<f32>>,
+    start: Point2<f64>,
+}
+
+impl Walker {
+    pub fn new(config: WalkerConfig, scenario: &sim::Scenario) -> Result<Self, sim::WorldError> {
+        let body = SimulatedWalker::new(scenario, &config)?;
+        let geometry = scenario.map_geometry();
+        let pose_source = crate::pose::ground_truth_source();
+        let goal = Point2::from(scenario.walker.goal_xy_m);
+        Ok(Self {
+            terrain: LocalTerrain::new(geometry, config.traversability),
+            navigator: Navigator::new(config.navigator, goal),
+            follower: PathFollower::new(config.follower),
+            recorder: Recorder::new(scenario, config.seed),
+            phase: Phase::WaitingForMap,
+            now_s: 0.0,
+            walking_since_s: None,
+            last_laser_s: f64::NEG_INFINITY,
+            next_laser_s: 0.0,
+            rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x1a5e_u64),
+            map_complete: false,
+            batches_received: 0,
+            elevation_at_start: None,
+            start: Point2::from(scenario.walker.start_xy_m),
+            body,
+            pose_source,
+            config,
+        })
+    }
+
+    pub fn config(&self) -> &WalkerConfig {
+        &self.config
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    pub fn terrain(&self) -> &LocalTerrain {
+        &self.terrain
+    }
+
+    pub fn recorder(&self) -> &Recorder {
+        &self.recorder
+    }
+
+    /// Sets the walker's time to the clock's when it comes up (a late start in a team).
+    pub fn start_clock_at(&mut self, now_s: f64) {
+        self.now_s = now_s;
+        self.next_laser_s = now_s;
+    }
+
+    /// The laser cells measured since the last patch, as a patch for the server.
+    pub fn laser_patch(&mut self, robot: &protocol::RobotId) -> Option<protocol::TerrainPatch> {
+        let cells = self.terrain.take_unsent_laser_cells();
+        if cells.is_empty() {
+            return None;
+        }
+        let geometry = *self.terrain.elevation().geometry();
+        Some(protocol::TerrainPatch {
+            robot: robot.clone(),
+            seq: protocol::Seq(0),
+            stamp_secs: self.now_s,
+            geometry: protocol::convert::geometry_to_wire(&geometry),
+            cells: protocol::convert::cells_to_wire(&geometry, &cells),
+        })
+    }
+
+    /// The pose telemetry message of this walker.
+    pub fn telemetry(&self, robot: &protocol::RobotId) -> protocol::WalkerTelemetry {
+        let estimate = self.pose_source.estimate(&self.body, self.now_s);
+        protocol::WalkerTelemetry {
+            robot: robot.clone(),
+            stamp_secs: self.now_s,
+            pose: protocol::convert::pose_with_covariance(&estimate.map_from_body, estimate.covariance),
+            goal_reached: self.phase == Phase::Finished(Outcome::ReachedGoal),
+        }
+    }
+
+    /// One INFO line of where the mission stands.
+    pub fn log_progress(&self) {
+        let at = self.body.position();
+        tracing::info!(
+            t_s = format!("{:.1}", self.now_s),
+            phase = ?self.phase,
+            x_m = format!("{:.2}", at.x),
+            y_m = format!("{:.2}", at.y),
+            to_goal_m = format!("{:.2}", (at - self.goal()).norm()),
+            batches = self.batches_received,
+            replans = self.navigator.replans(),
+            "walker"
+        );
+    }
+
+    /// A server batch: fills cells this walker has not measured (paper IV-C).
+    pub fn on_terrain_batch(&mut self, batch: &TerrainBatch) {
+        let geometry = *self.terrain.elevation().geometry();
+        if protocol::convert::geometry(&batch.geometry) != geometry {
+            tracing::warn!(batch = batch.batch.0, "terrain batch on another grid; ignored");
+            return;
+        }
+        let cells = protocol::convert::cell_updates(&geometry, &batch.cells);
+        self.terrain.apply_server_cells(&cells);
+        self.batches_received += 1;
+        self.map_complete |= batch.complete;
+        self.recorder.batch_applied(self.now_s, batch.batch.0, cells.len());
+    }
+
+    /// Advances the walker by one control period.
+    pub fn step(&mut self) {
+        let dt = self.config.control_period_s;
+        self.now_s += dt;
+        if matches!(self.phase, Phase::Finished(_)) {
+            return;
+        }
+        if self.phase == Phase::WaitingForMap {
+            if !self.may_start() {
+                return;
+            }
+            self.phase = Phase::Walking;
+            self.walking_since_s = Some(self.now_s);
+            self.elevation_at_start = Some(self.terrain.elevation().heights().clone());
+            self.recorder.event(self.now_s, "walker_started", None);
+        }
+        let mission_s = self.mission_time_s();
+        for added in self.body.advance_world_to(mission_s) {
+            self.recorder.obstacle_event(self.now_s, added);
+        }
+        let estimate = self.pose_source.estimate(&self.body, self.now_s);
+        self.sense(&estimate);
+        let (command, status) = self.decide(&estimate);
+        let outcome = self.body.step(command, dt);
+        self.recorder.record_step(self.now_s, &self.body, &outcome);
+        if let Some(done) = self.outcome_after(&outcome, status) {
+            self.finish(done);
+        }
+    }
+
+    /// Seconds since the walker started walking: the time base of scenario events.
+    pub fn mission_time_s(&self) -> f64 {
+        self.walking_since_s.map_or(0.0, |t| self.now_s - t)
+    }
+
+    fn may_start(&self) -> bool {
+        match self.config.mode {
+            crate::config::Mode::Concurrent => self.batches_received > 0,
+            crate::config::Mode::Sequential => self.map_complete,
+        }
+    }
+
+    fn sense(&mut self, estimate: &PoseEstimate) {
+        if !self.config.laser_enabled || self.now_s + 1e-9 < self.next_laser_s {
+            return;
+        }
+        self.next_laser_s = self.now_s + self.config.laser_period_s;
+        let map_from_laser: Isometry3<f64> = estimate.map_from_body * self.body.laser_mount();
+        let points = self.body.scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
+        let scan = RangeScan {
+            map_from_sensor: map_from_laser,
+            points_in_sensor: &points,
+            noise: RangeNoiseModel::laser(),
+            max_height_m: Some(estimate.map_from_body.translation.z as f32),
+        };
+        self.terrain.fuse_laser(&scan);
+        self.last_laser_s = self.now_s;
+        self.recorder.laser_fused(self.now_s, &self.terrain);
+    }
+
+    /// The velocity command for this step and the follower's view of the mission.
+    fn decide(&mut self, estimate: &PoseEstimate) -> (VelocityCommand, FollowStatus) {
+        let map_age_s = self.now_s - self.last_laser_s;
+        if self.config.laser_enabled && map_age_s > self.config.max_map_age_s {
+            if self.phase != Phase::StoppedStaleMap {
+                self.recorder.event(self.now_s, "stopped_stale_map", Some(format!("{map_age_s:.2} s")));
+            }
+            self.phase = Phase::StoppedStaleMap;
+            return (VelocityCommand::default(), FollowStatus::NoPath);
+        }
+        self.phase = Phase::Walking;
+        let robot = estimate.position_in_map();
+        let changed = self.terrain.take_changed_rect();
+        let Some(cost) = planning_cost(&self.terrain.traversability().traversability, self.config.navigator.footprint)
+        else {
+            return (VelocityCommand::default(), FollowStatus::NoPath);
+        };
+        if self.navigator.is_due(self.now_s, changed, &cost) {
+            let decision = self.navigator.plan(self.now_s, robot, &cost);
+            self.recorder.planned(self.now_s, &decision, self.navigator.path_in_map());
+            match decision {
+                PlanDecision::Adopted { .. } => {
+                    let odom_from_body = estimate.odom_pose2();
+                    let path_in_odom = estimate.map_to_odom(self.navigator.path_in_map());
+                    self.follower.set_path(path_in_odom, odom_from_body);
+                }
+                PlanDecision::NoPath(_) => self.follower.set_path(Vec::new(), estimate.odom_pose2()),
+                PlanDecision::Kept => {}
+            }
+        }
+        let update = self.follower.update(estimate.odom_pose2(), self.config.control_period_s);
+        if update.status == FollowStatus::GoalReached {
+            return (VelocityCommand::default(), update.status);
+        }
+        (update.command, update.status)
+    }
+
+    /// The judge's verdict (ground truth) ends a run at once; otherwise the walker ends it
+    /// when its own estimate says it has arrived, or the time limit passes.
+    fn outcome_after(&self, outcome: &StepOutcome, status: FollowStatus) -> Option<Outcome> {
+        if outcome.fell {
+            return Some(Outcome::Fell);
+        }
+        if outcome.collided {
+            return Some(Outcome::Collided);
+        }
+        if status == FollowStatus::GoalReached {
+            return Some(Outcome::ReachedGoal);
+        }
+        (self.mission_time_s() > self.config.time_limit_s).then_some(Outcome::TimedOut)
+    }
+
+    fn goal(&self) -> Point2<f64> {
+        self.recorder.goal()
+    }
+
+    fn finish(&mut self, outcome: Outcome) {
+        self.phase = Phase::Finished(outcome);
+        self.recorder.event(self.now_s, &format!("{outcome:?}").to_lowercase(), None);
+    }
+
+    /// Planar pose of the body in the odometry frame, for telemetry.
+    pub fn telemetry_pose(&self) -> Pose2 {
+        self.pose_source.estimate(&self.body, self.now_s).odom_pose2()
+    }
+
+    /// Grades the run against ground truth (the world as it is now, events included).
+    pub fn report(&self, scenario: &sim::Scenario, truth: &GroundTruth, wall_time_s: f64) -> MissionReport {
+        let r = &self.recorder;
+        let outcome = match self.phase {
+            Phase::Finished(o) => Some(o),
+            _ => None,
+        };
+        let final_distance_m = (self.body.position() - r.goal()).norm();
+        let reached_goal = final_distance_m <= self.config.success_radius_m;
+        let footprint_m = self.config.navigator.footprint.footprint_radius_m;
+        let mut controls = std::collections::BTreeMap::new();
+        if !self.config.laser_enabled {
+            controls.insert("walker_laser".into(), "off".into());
+        }
+        if self.config.navigator.planner == crate::navigator::PlannerKind::StraightLine {
+            controls.insert("planner".into(), "straight-line".into());
+        }
+        MissionReport {
+            scenario: scenario.name.clone(),
+            seed: self.config.seed,
+            mode: self.config.mode.as_str().into(),
+            success: reached_goal && r.falls() == 0 && r.collisions() == 0 && outcome == Some(Outcome::ReachedGoal),
+            reached_goal,
+            falls: r.falls(),
+            collisions: r.collisions(),
+            sim_time_s: self.now_s,
+            wall_time_s,
+            walker: WalkerSummary {
+                path_length_m: r.walked_length_m(),
+                optimal_length_m: truth.optimal_length_m(footprint_m, self.start, r.goal()),
+                replans: self.navigator.replans(),
+                min_clearance_m: r.min_clearance_m(),
+                final_distance_to_goal_m: final_distance_m,
+                batches_received: self.batches_received,
+                batches_fetched: 0,
+                stopped_for_stale_map_s: 0.0,
+            },
+            map: truth.grade_map(self.terrain.elevation()),
+            events: r.events().to_vec(),
+            network: Default::default(),
+            controls,
+        }
+    }
+
+    /// What the pictures need, borrowed from this walker and the ground truth.
+    pub fn artifacts<'a>(&'a self, truth: &'a GroundTruth, drone_trajectory: Vec<[f64; 2]>) -> RunArtifacts<'a> {
+        RunArtifacts {
+            elevation: self.terrain.elevation().heights(),
+            elevation_at_start: self.elevation_at_start.as_ref(),
+            traversability: &self.terrain.traversability().traversability,
+            ground_truth_elevation: truth.elevation.heights(),
+            recorder: &self.recorder,
+            start: self.start,
+            drone_trajectory,
+        }
+    }
+
+    /// The simulated world as it is now (for scoring).
+    pub fn world(&self) -> &sim::World {
+        self.body.world()
+    }
+}
