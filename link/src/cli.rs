@@ -34,14 +34,22 @@ impl TeamArgs {
 
     /// The Zenoh section for a program whose natural role is `mode`.
     pub fn link_config(&self, mode: Mode) -> LinkConfig {
-        LinkConfig { mode, listen: self.listen.clone(), connect: self.connect.clone() }
+        LinkConfig {
+            mode,
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+        }
     }
 
     /// The scaled clock these flags describe.
     pub fn clock(&self) -> Result<Clock, LinkError> {
         let epoch = match self.epoch_unix_s {
             Some(s) if s.is_finite() && s >= 0.0 => UNIX_EPOCH + Duration::from_secs_f64(s),
-            Some(s) => return Err(LinkError::Config(format!("--epoch-unix-s {s} is not a time"))),
+            Some(s) => {
+                return Err(LinkError::Config(format!(
+                    "--epoch-unix-s {s} is not a time"
+                )));
+            }
             None => SystemTime::now(),
         };
         Clock::scaled(epoch, self.rate)
@@ -50,7 +58,11 @@ impl TeamArgs {
 
 /// Logs to stderr, filtered by `RUST_LOG` (default `info`, zenoh's own chatter at `warn`).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+    });
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }

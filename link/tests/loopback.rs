@@ -504,17 +504,24 @@ async fn resends_after_the_router_comes_back() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
     let drone = open_session(&LinkConfig::client(&endpoint)).await.unwrap();
-    let tx = ReliableSender::<DepthBatch>::new(&drone, drone_keys(), fast_sender()).await.unwrap();
+    let tx = ReliableSender::<DepthBatch>::new(&drone, drone_keys(), fast_sender())
+        .await
+        .unwrap();
     router.close().await.unwrap();
     for tag in 0..5 {
         tx.send(depth(tag, 30_000)).await.unwrap();
     }
     // The map-server restarts on the same endpoint; the client reconnects by itself.
     let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
-    let mut rx = ReliableReceiver::<DepthBatch>::new(&router, all_depth(), ReceiverOptions::default()).await.unwrap();
+    let mut rx =
+        ReliableReceiver::<DepthBatch>::new(&router, all_depth(), ReceiverOptions::default())
+            .await
+            .unwrap();
     let mut tags = Vec::new();
     while tags.len() < 5 {
-        let r = recv_within(&mut rx, Duration::from_secs(8)).await.expect("message after reconnection");
+        let r = recv_within(&mut rx, Duration::from_secs(8))
+            .await
+            .expect("message after reconnection");
         tags.push(r.message.stamp_secs as u32);
     }
     tags.sort_unstable();

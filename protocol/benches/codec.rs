@@ -1,5 +1,5 @@
 //! Codec throughput: the full `encode`/`decode` (envelope, lz4, validation) against bare
-//! postcard on the same message, and chunk split + reassembly against a plain copy.
+//! postcard on the same message, and chunk split + reassembly against two plain copies.
 #![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -20,7 +20,10 @@ fn depth_batch(points: usize) -> DepthBatch {
         seq: Seq(1),
         stamp_secs: 1.0,
         map_from_sensor: PoseWithCovariance::identity_with_diagonal([0.01; 6]),
-        noise: NoiseParams { along: [0.01, 0.0, 0.001], lateral: [0.005, 0.0, 0.0] },
+        noise: NoiseParams {
+            along: [0.01, 0.0, 0.001],
+            lateral: [0.005, 0.0, 0.0],
+        },
         max_height_m: Some(1.0),
         points_in_sensor: (0..points).map(|_| [next(), next(), next()]).collect(),
         flight_complete: false,
@@ -44,8 +47,12 @@ fn codec(c: &mut Criterion) {
     let encoded = encode(&message).unwrap();
     let mut group = c.benchmark_group("depth_batch_2mb");
     group.throughput(Throughput::Bytes(raw_len)).sample_size(20);
-    group.bench_function("encode", |b| b.iter(|| encode(black_box(&message)).unwrap()));
-    group.bench_function("decode", |b| b.iter(|| decode::<DepthBatch>(black_box(&encoded)).unwrap()));
+    group.bench_function("encode", |b| {
+        b.iter(|| encode(black_box(&message)).unwrap())
+    });
+    group.bench_function("decode", |b| {
+        b.iter(|| decode::<DepthBatch>(black_box(&encoded)).unwrap())
+    });
     group.bench_function("postcard_reference_round_trip", |b| {
         b.iter(|| {
             let bytes = postcard::to_allocvec(black_box(&message)).unwrap();
@@ -76,7 +83,9 @@ fn codec(c: &mut Criterion) {
 fn chunking(c: &mut Criterion) {
     let payload = encode(&depth_batch(170_000)).unwrap();
     let mut group = c.benchmark_group("chunk_2mb");
-    group.throughput(Throughput::Bytes(payload.len() as u64)).sample_size(20);
+    group
+        .throughput(Throughput::Bytes(payload.len() as u64))
+        .sample_size(20);
     let round_trip = || {
         let mut reassembler = Reassembler::<()>::new(ReassemblerLimits::default());
         let now = Instant::now();
@@ -89,7 +98,11 @@ fn chunking(c: &mut Criterion) {
         out.unwrap()
     };
     group.bench_function("split_reassemble_reversed", |b| b.iter(round_trip));
-    let copy = || payload.chunks(32 << 10).flatten().copied().collect::<Vec<u8>>();
+    // Reference: the two copies any split + reassembly must make, with no checks.
+    let copy = || {
+        let parts: Vec<Vec<u8>> = payload.chunks(32 << 10).map(<[u8]>::to_vec).collect();
+        parts.concat()
+    };
     group.bench_function("plain_copy_reference", |b| b.iter(copy));
     group.finish();
     let budget = Duration::from_millis(500);

@@ -25,7 +25,7 @@ pub(crate) fn encode_unvalidated<M: WireMessage>(message: &M) -> Result<Vec<u8>,
             max: M::MAX_PAYLOAD_BYTES,
         });
     }
-    let compressed = (raw.len() >= COMPRESS_THRESHOLD)
+    let compressed = (raw.len() >= COMPRESS_THRESHOLD && worth_compressing(&raw))
         .then(|| compress(&raw))
         .filter(|c| c.len() < raw.len());
     let (flags, payload) = match compressed {
@@ -41,6 +41,19 @@ pub(crate) fn encode_unvalidated<M: WireMessage>(message: &M) -> Result<Vec<u8>,
     write_header(&mut out, M::KIND, flags, payload_len);
     out.extend_from_slice(&payload);
     Ok(out)
+}
+
+/// Bytes of the payload's start compressed to judge whether the whole is compressible.
+const COMPRESS_PROBE_BYTES: usize = 8 << 10;
+
+/// Compresses a probe of the start; incompressible data (noisy float point clouds) is
+/// then sent raw without paying for a full compression attempt.
+fn worth_compressing(raw: &[u8]) -> bool {
+    if raw.len() <= 2 * COMPRESS_PROBE_BYTES {
+        return true;
+    }
+    let probe = &raw[..COMPRESS_PROBE_BYTES];
+    lz4_flex::block::compress(probe).len() * 10 < probe.len() * 9
 }
 
 fn compress(raw: &[u8]) -> Vec<u8> {

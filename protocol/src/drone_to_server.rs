@@ -3,7 +3,7 @@
 use crate::common::{PoseWithCovariance, Sequenced};
 use crate::envelope::{MessageKind, WireMessage};
 use crate::ids::{RobotId, Seq};
-use crate::validate::{Validate, ValidationError, at_most, finite, non_negative};
+use crate::validate::{Validate, ValidationError, at_most, finite};
 use serde::{Deserialize, Serialize};
 
 /// Most points in one depth batch.
@@ -27,6 +27,25 @@ impl NoiseParams {
     pub fn lateral_sigma_m(&self, range_m: f32) -> f32 {
         quadratic(self.lateral, range_m)
     }
+}
+
+/// A quadratic standard deviation must be finite and never negative for ranges >= 0:
+/// `c0 >= 0`, `c2 >= 0`, and when `c1 < 0` the minimum `c0 - c1²/(4 c2)` is >= 0 (a model
+/// expanded from `a + b (r - r0)²` has a negative linear term).
+fn quadratic_sigma(field: &'static str, c: [f32; 3]) -> Result<(), ValidationError> {
+    finite(field, c.map(f64::from))?;
+    let [c0, c1, c2] = c.map(f64::from);
+    let minimum = if c1 >= 0.0 {
+        c0
+    } else if c2 > 0.0 {
+        c0 - c1 * c1 / (4.0 * c2)
+    } else {
+        f64::NEG_INFINITY
+    };
+    if c0 < 0.0 || c2 < 0.0 || minimum < -1e-9 {
+        return Err(ValidationError::Negative { field, value: minimum.min(c0).min(c2) });
+    }
+    Ok(())
 }
 
 fn quadratic(c: [f32; 3], r: f32) -> f32 {
@@ -57,8 +76,8 @@ impl Validate for DepthBatch {
         self.robot.check()?;
         finite("stamp_secs", [self.stamp_secs])?;
         self.map_from_sensor.validate()?;
-        non_negative("noise.along", self.noise.along.map(f64::from))?;
-        non_negative("noise.lateral", self.noise.lateral.map(f64::from))?;
+        quadratic_sigma("noise.along", self.noise.along)?;
+        quadratic_sigma("noise.lateral", self.noise.lateral)?;
         finite("max_height_m", self.max_height_m.map(f64::from))?;
         at_most(
             "points_in_sensor",

@@ -133,6 +133,25 @@ fn large_payloads_are_compressed_and_survive() {
 }
 
 #[test]
+fn incompressible_payloads_are_sent_raw() {
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 * 1e-4
+    };
+    let message = depth((0..20_000).map(|_| [next(), next(), next()]).collect());
+    let bytes = encode(&message).unwrap();
+    assert_eq!(bytes[7] & 1, 0, "compression flag");
+    assert_eq!(
+        bytes.len(),
+        HEADER_LEN + postcard::to_allocvec(&message).unwrap().len()
+    );
+    assert_eq!(decode::<DepthBatch>(&bytes).unwrap(), message);
+}
+
+#[test]
 fn every_prefix_is_rejected() {
     let small = encode(&patch(cells([1, 2, 3]))).unwrap();
     let large = encode(&patch(cells(0..4000))).unwrap();

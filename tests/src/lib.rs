@@ -106,11 +106,30 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         walker: walker_config(opts),
         fetch_timeout: Duration::from_secs(5),
     };
-    let walked = walker_agent::run(walker_config, &scenario, walker_session, clock, shutdown).await;
+    let walker_scenario = scenario.clone();
+    let mut walker = tokio::spawn(async move {
+        walker_agent::run(walker_config, &walker_scenario, walker_session, clock, shutdown).await
+    });
+    let (mut server, mut drone) = (server, drone);
+    let mut drone_summary = None;
+    // The walker ends the mission; a server or drone that fails first ends it too.
+    let run = loop {
+        tokio::select! {
+            walked = &mut walker => break walked.context("walker task")??,
+            served = &mut server => {
+                let _ = stop.send(true);
+                served.context("server task")??;
+                return Err(anyhow::anyhow!("the map-server stopped before the walker finished").into());
+            }
+            flown = &mut drone, if drone_summary.is_none() => drone_summary = Some(flown.context("drone task")??),
+        }
+    };
     let _ = stop.send(true);
     let server = server.await.context("server task")??;
-    let drone = drone.await.context("drone task")??;
-    let run = walked?;
+    let drone = match drone_summary {
+        Some(summary) => summary,
+        None => drone.await.context("drone task")??,
+    };
     let network = [
         ("drone/depth".to_string(), StreamSummary { messages: drone.messages, bytes: drone.bytes, resends: drone.resends }),
         ("server/terrain_batch".to_string(), StreamSummary { messages: server.batches_published, bytes: 0, resends: 0 }),
