@@ -5,7 +5,7 @@ use nalgebra::Isometry3;
 use protocol::{DepthBatch, RobotId, Seq};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use terrain::RangeNoiseModel;
+use terrain::{QuadraticSigma, RangeNoiseModel};
 
 /// The drone's pose estimate: ground truth with a fixed covariance until the visual-inertial
 /// odometry lands behind this same function.
@@ -92,11 +92,25 @@ impl Drone {
             seq: Seq(0),
             stamp_secs: t_s,
             map_from_sensor: protocol::convert::pose_with_covariance(&map_from_camera, covariance),
-            noise: protocol::convert::noise_params(&RangeNoiseModel::stereo_depth()),
+            noise: protocol::convert::noise_params(&self.noise_model()),
             max_height_m: None,
             points_in_sensor: frame.points_in_camera,
             flight_complete: false,
         })
+    }
+
+    /// The noise model of this drone's depth sensor, as the map-server must weigh it:
+    /// along the ray the camera's own model, laterally one pixel's footprint.
+    pub fn noise_model(&self) -> RangeNoiseModel {
+        let config = &self.camera.config;
+        RangeNoiseModel {
+            along_ray: QuadraticSigma {
+                c0_m: config.noise.sigma0_m as f32,
+                c1: 0.0,
+                c2_per_m: config.noise.quadratic_per_m as f32,
+            },
+            lateral: QuadraticSigma { c0_m: 0.001, c1: (1.0 / config.camera.focal_px) as f32, c2_per_m: 0.0 },
+        }
     }
 
     /// The marker that ends the flight's stream: no points, `flight_complete` set.

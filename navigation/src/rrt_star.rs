@@ -109,6 +109,8 @@ pub struct RrtStarConfig {
     pub max_near_radius_m: f64,
     /// Shortcut the final path where a direct edge is valid and cheaper.
     pub shortcut: bool,
+    /// Uniform draws per sample until one is a valid state (1 = plain uniform sampling).
+    pub valid_sample_attempts: u32,
     pub seed: u64,
 }
 
@@ -119,6 +121,7 @@ impl Default for RrtStarConfig {
             goal_bias: 0.05,
             max_near_radius_m: 1.2,
             shortcut: true,
+            valid_sample_attempts: 16,
             seed: 0,
         }
     }
@@ -242,14 +245,31 @@ where
         self.finish(&tree, iterations, first_solution)
     }
 
-    fn iterate(&self, tree: &mut Tree, rng: &mut ChaCha8Rng, scratch: &mut Scratch) {
-        let sample = if rng.random_bool(self.config.goal_bias) {
-            tree.goal
-        } else {
+    /// A uniform sample, redrawn up to `valid_sample_attempts` times until it is a valid
+    /// state (OMPL's valid-state sampler): in narrow passages (a 0.9 m walkway for a 0.6 m
+    /// footprint) most uniform samples are useless, and this is cheap next to an edge check.
+    fn valid_sample(&self, rng: &mut ChaCha8Rng) -> Point2<f64> {
+        let mut draw = || {
             Point2::new(
                 rng.random_range(self.sample_min.x..=self.sample_max.x),
                 rng.random_range(self.sample_min.y..=self.sample_max.y),
             )
+        };
+        let mut sample = draw();
+        for _ in 1..self.config.valid_sample_attempts.max(1) {
+            if self.validity.is_valid(sample) {
+                break;
+            }
+            sample = draw();
+        }
+        sample
+    }
+
+    fn iterate(&self, tree: &mut Tree, rng: &mut ChaCha8Rng, scratch: &mut Scratch) {
+        let sample = if rng.random_bool(self.config.goal_bias) {
+            tree.goal
+        } else {
+            self.valid_sample(rng)
         };
         let Some(nearest) = tree.index.nearest(sample, &tree.states) else {
             return;

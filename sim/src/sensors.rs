@@ -96,9 +96,11 @@ impl Default for DepthCameraConfig {
             max_range_m: 20.0,
             half_keep_texture_per_m2: 20.0,
             max_incidence_rad: 80f64.to_radians(),
+            // Semi-dense motion stereo with a baseline adapted to the scene distance:
+            // about 1.6 cm at the scaffold flight's 3.5 m, 4 cm at 6 m.
             noise: RangeNoise {
                 sigma0_m: 0.004,
-                quadratic_per_m: 0.002,
+                quadratic_per_m: 0.001,
             },
         }
     }

@@ -153,3 +153,28 @@ fn laser_sees_the_floor_with_centimetre_noise() {
     let right = full.points_in_laser.iter().filter(|p| p[1] < -0.5).count();
     assert!(left > 1000 && right > 1000, "left {left} right {right}");
 }
+
+/// Depth points taken from the drone, moved into the map frame with the camera pose, lie
+/// on the ground-truth surface: the sensor's frames and the pose agree.
+#[test]
+fn drone_depth_points_land_on_the_true_surface() {
+    use rand::SeedableRng;
+    let scenario = sim::Scenario::builtin("scaffold", 1).unwrap();
+    let world = sim::World::new(&scenario).unwrap();
+    let plan = scenario.drone.as_ref().unwrap();
+    let flight = sim::DroneFlight::new(plan, scenario.floor.height_m);
+    let camera = sim::DepthCamera::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut errors = Vec::new();
+    for k in 0..20 {
+        let map_from_camera = flight.camera_pose_at(k as f64 * 3.0);
+        for p in camera.capture(&world, &map_from_camera, &mut rng).points_in_camera {
+            let q = map_from_camera * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            errors.push((q.z - world.height_at(q.x, q.y)).abs());
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    assert!(errors.len() > 10_000);
+    assert!(median < 0.03, "median height error {median} m over {} points", errors.len());
+}

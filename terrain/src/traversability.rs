@@ -49,7 +49,7 @@ impl Default for TraversabilityParams {
             roughness_weight: 0.2,
             step_weight: 0.4,
             plane_radius_m: 0.08,
-            step_radius_m: 0.08,
+            step_radius_m: 0.04,
         }
     }
 }

@@ -42,6 +42,8 @@ pub struct WalkerConfig {
     /// Walking time after which the mission counts as failed.
     pub time_limit_s: f64,
     pub patch_period_s: f64,
+    /// Radius around an unknown cell in which known heights reveal a hidden step.
+    pub hidden_step_radius_m: f64,
     pub traversability: TraversabilityParams,
     pub navigator: NavigatorConfig,
     pub follower: FollowerConfig,
@@ -60,6 +62,7 @@ impl Default for WalkerConfig {
             success_radius_m: 0.3,
             time_limit_s: 400.0,
             patch_period_s: 0.5,
+            hidden_step_radius_m: 0.36,
             traversability: TraversabilityParams::default(),
             navigator: NavigatorConfig::default(),
             follower: FollowerConfig::default(),

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use terrain::{
-    CellIndex, CellRect, CellUpdate, ElevationMap, GridGeometry, RangeScan, TraversabilityMap,
+    CellIndex, CellRect, CellUpdate, ElevationMap, Grid, GridGeometry, RangeScan, TraversabilityMap,
     TraversabilityParams,
 };
 
@@ -12,6 +12,12 @@ use terrain::{
 pub struct LocalTerrain {
     elevation: ElevationMap,
     traversability: TraversabilityMap,
+    /// What the planner reads: traversability, with unknown cells that hide a step
+    /// (known heights around them differ by more than the critical step) set to 0.
+    planning: Grid<f32>,
+    gap_radius_cells: u32,
+    /// Cells this walker's own laser has measured: server data never overwrites them.
+    measured_here: Grid<bool>,
     /// Laser-measured cells since the last patch, latest state per cell.
     unsent_laser_cells: BTreeMap<CellIndex, CellUpdate>,
     /// Rectangle changed since the navigator last looked.
@@ -19,10 +25,15 @@ pub struct LocalTerrain {
 }
 
 impl LocalTerrain {
-    pub fn new(geometry: GridGeometry, params: TraversabilityParams) -> Self {
+    /// `gap_radius_m`: how far around an unknown cell to look for known heights that
+    /// betray an edge hidden in it (the strip below a drop that no sensor sees).
+    pub fn new(geometry: GridGeometry, params: TraversabilityParams, gap_radius_m: f64) -> Self {
         let elevation = ElevationMap::new(geometry);
         let traversability = TraversabilityMap::compute(&elevation, &params);
         Self {
+            planning: traversability.traversability.clone(),
+            measured_here: Grid::filled(geometry, false),
+            gap_radius_cells: (gap_radius_m / geometry.resolution_m).round().max(1.0) as u32,
             elevation,
             traversability,
             unsent_laser_cells: BTreeMap::new(),
@@ -38,9 +49,18 @@ impl LocalTerrain {
         &self.traversability
     }
 
-    /// Server cells fill only cells this map has no data for (paper IV-C).
+    /// The layer the planner reads (see [`LocalTerrain::new`]).
+    pub fn planning_layer(&self) -> &Grid<f32> {
+        &self.planning
+    }
+
+    /// Server cells fill every cell this walker has not measured itself (paper IV-C:
+    /// empty cells are filled, the walker's own measurements are kept); a later batch
+    /// refines the server's earlier values of the same cell.
     pub fn apply_server_cells(&mut self, cells: &[CellUpdate]) -> CellRect {
-        let changed = self.elevation.fill_unknown(cells);
+        let fresh: Vec<CellUpdate> =
+            cells.iter().copied().filter(|u| self.measured_here.get(u.cell).is_some_and(|own| !own)).collect();
+        let changed = self.elevation.overwrite_cells(&fresh);
         // Filled cells came from the server; they are not the walker's news to report.
         self.elevation.take_changed();
         self.note_change(changed);
@@ -51,6 +71,7 @@ impl LocalTerrain {
     pub fn fuse_laser(&mut self, scan: &RangeScan) -> CellRect {
         let changed = self.elevation.fuse_scan(scan).changed;
         for update in self.elevation.take_changed() {
+            self.measured_here[update.cell] = true;
             self.unsent_laser_cells.insert(update.cell, update);
         }
         self.note_change(changed);
@@ -72,6 +93,119 @@ impl LocalTerrain {
             return;
         }
         self.traversability.update(&self.elevation, changed);
-        self.changed_since_read = self.changed_since_read.union(&changed);
+        let bounds = self.elevation.geometry().bounds();
+        let region = changed.grown(self.gap_radius_cells + 1, &bounds);
+        mark_hidden_steps(
+            &self.elevation,
+            &self.traversability.traversability,
+            self.traversability.params().step_critical_m,
+            self.gap_radius_cells,
+            region,
+            &mut self.planning,
+        );
+        self.changed_since_read = self.changed_since_read.union(&region);
+    }
+}
+
+/// Copies traversability into `planning` over `region`, and sets to 0 the unknown cells
+/// that hide a step: each unknown cell within `radius` cells of known ones takes the
+/// height of its nearest known cell (a breadth-first fill that keeps discontinuities),
+/// and where two filled neighbours differ by more than `critical_step_m` the fronts from
+/// two different heights met. The unmapped strip below a walkway's edge is a drop, while
+/// a hole in the middle of the walkway fills flat and stays unknown (0.1 for planning).
+fn mark_hidden_steps(
+    elevation: &ElevationMap,
+    traversability: &Grid<f32>,
+    critical_step_m: f32,
+    radius: u32,
+    region: CellRect,
+    planning: &mut Grid<f32>,
+) {
+    let g = *elevation.geometry();
+    let outer = region.grown(radius, &g.bounds());
+    let (w, h) = (outer.cols() as usize, outer.rows() as usize);
+    let local = |c: CellIndex| (c.row - outer.min.row) as usize * w + (c.col - outer.min.col) as usize;
+    let mut filled = vec![f32::NAN; w * h];
+    let mut depth = vec![u32::MAX; w * h];
+    let mut queue = std::collections::VecDeque::new();
+    for c in outer.iter() {
+        if let Some(height) = elevation.height(c) {
+            filled[local(c)] = height;
+            depth[local(c)] = 0;
+            queue.push_back(c);
+        }
+    }
+    while let Some(c) = queue.pop_front() {
+        let (i, d) = (local(c), depth[local(c)]);
+        if d >= radius {
+            continue;
+        }
+        for n in neighbours(c, &outer) {
+            let k = local(n);
+            if depth[k] == u32::MAX {
+                depth[k] = d + 1;
+                filled[k] = filled[i];
+                queue.push_back(n);
+            }
+        }
+    }
+    for c in region.iter() {
+        planning[c] = traversability[c];
+        let here = filled[local(c)];
+        if depth[local(c)] == 0 || here.is_nan() {
+            continue;
+        }
+        if neighbours(c, &outer).any(|n| (filled[local(n)] - here).abs() > critical_step_m) {
+            planning[c] = 0.0;
+        }
+    }
+}
+
+/// The 8-neighbours of `c` inside `rect`.
+fn neighbours(c: CellIndex, rect: &CellRect) -> impl Iterator<Item = CellIndex> + use<> {
+    let rect = *rect;
+    (-1i64..=1)
+        .flat_map(|dy| (-1i64..=1).map(move |dx| (dx, dy)))
+        .filter(|&d| d != (0, 0))
+        .filter_map(move |(dx, dy)| {
+            let n = CellIndex::new(u32::try_from(i64::from(c.col) + dx).ok()?, u32::try_from(i64::from(c.row) + dy).ok()?);
+            rect.contains(n).then_some(n)
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point2;
+
+    /// A walkway 0.5 m above the floor with an unmapped strip between them: the strip
+    /// must read as blocked, and unknown cells far from any step stay unknown.
+    #[test]
+    fn an_unmapped_strip_below_an_edge_is_blocked() {
+        let g = GridGeometry::covering(Point2::new(0.0, 0.0), Point2::new(2.0, 2.0), 0.04);
+        let mut terrain = LocalTerrain::new(g, TraversabilityParams::default(), 0.36);
+        let cells: Vec<CellUpdate> = g
+            .bounds()
+            .iter()
+            .filter_map(|c| {
+                let x = g.center_of(c).x;
+                let height_m = if x < 0.8 { 0.5 } else if x > 1.1 { 0.0 } else { return None };
+                Some(CellUpdate { cell: c, height_m, variance_m2: 1e-4 })
+            })
+            .filter(|u| g.center_of(u.cell).y < 1.5)
+            .collect();
+        terrain.apply_server_cells(&cells);
+        let layer = terrain.planning_layer();
+        let strip = g.cell_at(Point2::new(0.95, 0.7)).unwrap();
+        assert_eq!(layer[strip], 0.0);
+        let far_unknown = g.cell_at(Point2::new(0.2, 1.9)).unwrap();
+        assert!(layer[far_unknown].is_nan());
+        let walkway = g.cell_at(Point2::new(0.3, 0.7)).unwrap();
+        assert!(layer[walkway] > 0.9);
+        // A one-cell hole in the walkway fills flat: unknown, not blocked.
+        let hole = g.cell_at(Point2::new(0.5, 0.5)).unwrap();
+        let mut holed = LocalTerrain::new(g, TraversabilityParams::default(), 0.36);
+        holed.apply_server_cells(&cells.iter().copied().filter(|u| u.cell != hole).collect::<Vec<_>>());
+        assert!(holed.planning_layer()[hole].is_nan());
     }
 }

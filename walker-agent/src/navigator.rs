@@ -33,6 +33,11 @@ pub struct NavigatorConfig {
     /// How far to look for a valid start when the footprint at the robot touches a
     /// blocked cell (a fresh laser return, an edge the robot stands close to).
     pub start_search_radius_m: f64,
+    /// How far from the goal to aim instead while the goal itself reads as blocked (a
+    /// noisy or half-mapped neighbourhood); the walker keeps replanning for the goal.
+    pub goal_search_radius_m: f64,
+    /// Wait after a failed planning round before the next one.
+    pub retry_after_failure_s: f64,
 }
 
 impl Default for NavigatorConfig {
@@ -42,8 +47,11 @@ impl Default for NavigatorConfig {
             replan_period_s: 2.0,
             iterations: 4000,
             rrt: RrtStarConfig::default(),
-            footprint: FootprintParams::default(),
+            // The circle around the feet (±0.25, ±0.15 m) with a little margin.
+            footprint: FootprintParams { footprint_radius_m: 0.28, ..FootprintParams::default() },
             start_search_radius_m: 0.25,
+            goal_search_radius_m: 0.6,
+            retry_after_failure_s: 0.5,
         }
     }
 }
@@ -65,13 +73,25 @@ pub struct Navigator {
     goal: Point2<f64>,
     path_in_map: Vec<Point2<f64>>,
     last_plan_s: Option<f64>,
+    last_failure_s: Option<f64>,
+    /// Whether the current path ends at the goal itself (not a stand-in near it).
+    aims_at_goal: bool,
     rounds: u64,
     replans: u32,
 }
 
 impl Navigator {
     pub fn new(config: NavigatorConfig, goal: Point2<f64>) -> Self {
-        Self { config, goal, path_in_map: Vec::new(), last_plan_s: None, rounds: 0, replans: 0 }
+        Self {
+            config,
+            goal,
+            path_in_map: Vec::new(),
+            last_plan_s: None,
+            last_failure_s: None,
+            aims_at_goal: false,
+            rounds: 0,
+            replans: 0,
+        }
     }
 
     pub fn path_in_map(&self) -> &[Point2<f64>] {
@@ -82,11 +102,20 @@ impl Navigator {
         self.replans
     }
 
+    /// True when the current path ends at the goal rather than at a stand-in near it.
+    pub fn aims_at_goal(&self) -> bool {
+        self.aims_at_goal && !self.path_in_map.is_empty()
+    }
+
     /// True when a planning round is due: no plan yet, the period elapsed, or the map
     /// changed under the current path so that it is no longer valid.
     pub fn is_due(&self, now_s: f64, changed: CellRect, cost: &TraversabilityCost) -> bool {
+        if self.last_failure_s.is_some_and(|t| now_s - t < self.config.retry_after_failure_s) {
+            return false;
+        }
         let Some(last) = self.last_plan_s else { return true };
-        if self.path_in_map.is_empty() || now_s - last >= self.config.replan_period_s {
+        let period_s = if self.aims_at_goal { self.config.replan_period_s } else { self.config.retry_after_failure_s };
+        if self.path_in_map.is_empty() || now_s - last >= period_s {
             return true;
         }
         !changed.is_empty()
@@ -102,7 +131,8 @@ impl Navigator {
         if self.config.planner == PlannerKind::StraightLine {
             let first = self.path_in_map.is_empty();
             self.path_in_map = vec![robot_in_map, self.goal];
-            return PlanDecision::Adopted { cost: Cost(0.0), changed: first };
+            self.aims_at_goal = true;
+            return PlanDecision::Adopted { cost: Cost(0.0), changed: !first };
         }
         let old = self.current_from(robot_in_map);
         let old_cost = old.as_deref().and_then(|p| path_cost(cost, p));
@@ -114,12 +144,15 @@ impl Navigator {
                 if changed {
                     self.replans += 1;
                 }
+                self.aims_at_goal = path.last() == Some(&self.goal);
                 self.path_in_map = path;
+                self.last_failure_s = None;
                 PlanDecision::Adopted { cost: new_cost, changed }
             }
             (Err(_), Some(_)) => PlanDecision::Kept,
             (Err(status), None) => {
                 self.path_in_map.clear();
+                self.last_failure_s = Some(now_s);
                 PlanDecision::NoPath(status)
             }
         }
@@ -143,12 +176,20 @@ impl Navigator {
         warm_start: Option<&[Point2<f64>]>,
         cost: &TraversabilityCost,
     ) -> Result<(Vec<Point2<f64>>, Cost), PlannerStatus> {
-        let start = self.valid_start(robot, cost).ok_or(PlannerStatus::InvalidStart)?;
+        let start = valid_near(robot, self.config.start_search_radius_m, cost).ok_or(PlannerStatus::InvalidStart)?;
+        let goal = valid_near(self.goal, self.config.goal_search_radius_m, cost).ok_or(PlannerStatus::InvalidGoal)?;
         let config = RrtStarConfig { seed: self.config.rrt.seed.wrapping_add(self.rounds), ..self.config.rrt };
         let planner = RrtStar::new(cost, cost, cost.sampling_bounds(), config)
             .map_err(|_| PlannerStatus::InvalidStart)?;
+        let budget = Termination::iterations(self.config.iterations);
         let warm: Option<Vec<Point2<f64>>> = warm_start.map(|p| p[1..].to_vec());
-        let plan = planner.plan_from(start, self.goal, warm.as_deref(), &Termination::iterations(self.config.iterations));
+        let mut plan = planner.plan_from(start, goal, warm.as_deref(), &budget);
+        if plan.status != PlannerStatus::ExactSolution {
+            // A narrow passage the samples missed: seed the tree with the any-angle grid
+            // path (Theta*), so RRT* still optimises but no longer has to discover it.
+            let seed = navigation::shortest_feasible_path(cost, start, goal).map_err(|_| plan.status)?;
+            plan = planner.plan_from(start, goal, Some(&seed.path[1..]), &budget);
+        }
         if plan.status != PlannerStatus::ExactSolution {
             return Err(plan.status);
         }
@@ -159,26 +200,26 @@ impl Navigator {
         let total = path_cost(cost, &path).unwrap_or(plan.cost);
         Ok((path, total))
     }
+}
 
-    /// The robot's own position when its footprint is valid, else the nearest valid
-    /// position within the search radius that it can step to.
-    fn valid_start(&self, robot: Point2<f64>, cost: &TraversabilityCost) -> Option<Point2<f64>> {
-        if cost.is_valid(robot) {
-            return Some(robot);
-        }
-        let step = cost.geometry().resolution_m;
-        let rings = (self.config.start_search_radius_m / step).ceil() as usize;
-        (1..=rings).find_map(|ring| {
-            let r = ring as f64 * step;
-            let n = (ring * 8).max(8);
-            (0..n)
-                .map(|k| {
-                    let a = k as f64 / n as f64 * std::f64::consts::TAU;
-                    robot + nalgebra::Vector2::new(a.cos(), a.sin()) * r
-                })
-                .find(|p| cost.is_valid(*p))
-        })
+/// `p` itself when the footprint there is valid, else the nearest valid position on rings
+/// of one cell spacing out to `radius_m`.
+fn valid_near(p: Point2<f64>, radius_m: f64, cost: &TraversabilityCost) -> Option<Point2<f64>> {
+    if cost.is_valid(p) {
+        return Some(p);
     }
+    let step = cost.geometry().resolution_m;
+    let rings = (radius_m / step).ceil() as usize;
+    (1..=rings).find_map(|ring| {
+        let r = ring as f64 * step;
+        let n = (ring * 8).max(8);
+        (0..n)
+            .map(|k| {
+                let a = k as f64 / n as f64 * std::f64::consts::TAU;
+                p + nalgebra::Vector2::new(a.cos(), a.sin()) * r
+            })
+            .find(|q| cost.is_valid(*q))
+    })
 }
 
 fn path_is_valid<O: OptimizationObjective>(objective: &O, path: &[Point2<f64>]) -> bool {

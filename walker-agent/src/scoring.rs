@@ -2,22 +2,23 @@
 //! walker's decisions.
 
 use nalgebra::Point2;
-use terrain::{ElevationMap, GridGeometry, TraversabilityMap, TraversabilityParams};
+use terrain::{ElevationMap, Grid, GridGeometry, TraversabilityMap, TraversabilityParams};
 
 use crate::report::MapSummary;
 
 /// Ground-truth layers of the world as it is at the end of a run.
 pub struct GroundTruth {
+    /// Highest true surface per cell: what a measured 2.5D cell is graded against.
     pub elevation: ElevationMap,
+    /// Traversability of the true surface at cell centres, for the optimal path.
     pub traversability: TraversabilityMap,
 }
 
 impl GroundTruth {
     pub fn of(world: &sim::World, geometry: GridGeometry, params: &TraversabilityParams) -> Self {
-        let heights = world.ground_truth_heights(&geometry);
-        let elevation = ElevationMap::from_heights(geometry, heights, 0.0)
-            .unwrap_or_else(|_| ElevationMap::new(geometry));
-        let traversability = TraversabilityMap::compute(&elevation, params);
+        let layer = |heights| ElevationMap::from_heights(geometry, heights, 0.0).unwrap_or_else(|_| ElevationMap::new(geometry));
+        let elevation = layer(cell_top_heights(world, &geometry));
+        let traversability = TraversabilityMap::compute(&layer(world.ground_truth_heights(&geometry)), params);
         Self { elevation, traversability }
     }
 
@@ -50,3 +51,21 @@ impl GroundTruth {
     }
 }
 
+
+/// The highest true surface within each cell (sampled on a 3 × 3 pattern), which is what
+/// a 2.5D cell holds: a cell that a wall crosses reads as the wall's top.
+fn cell_top_heights(world: &sim::World, geometry: &GridGeometry) -> Grid<f32> {
+    let mut heights = Grid::filled(*geometry, f32::NAN);
+    let offset = 0.4 * geometry.resolution_m;
+    for (i, h) in heights.as_mut_slice().iter_mut().enumerate() {
+        let c = geometry.center_of(geometry.from_linear(i));
+        let mut top = f64::NEG_INFINITY;
+        for dx in [-offset, 0.0, offset] {
+            for dy in [-offset, 0.0, offset] {
+                top = top.max(world.height_at(c.x + dx, c.y + dy));
+            }
+        }
+        *h = top as f32;
+    }
+    heights
+}

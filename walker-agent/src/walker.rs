@@ -66,7 +66,7 @@ impl Walker {
         let pose_source = crate::pose::ground_truth_source();
         let goal = Point2::from(scenario.walker.goal_xy_m);
         Ok(Self {
-            terrain: LocalTerrain::new(geometry, config.traversability),
+            terrain: LocalTerrain::new(geometry, config.traversability, config.hidden_step_radius_m),
             navigator: Navigator::new(config.navigator, goal),
             follower: PathFollower::new(config.follower),
             recorder: Recorder::new(scenario, config.seed),
@@ -241,12 +241,13 @@ impl Walker {
         self.phase = Phase::Walking;
         let robot = estimate.position_in_map();
         let changed = self.terrain.take_changed_rect();
-        let Some(cost) = planning_cost(&self.terrain.traversability().traversability, self.config.navigator.footprint)
+        let Some(cost) = planning_cost(self.terrain.planning_layer(), self.config.navigator.footprint)
         else {
             return (VelocityCommand::default(), FollowStatus::NoPath);
         };
         if self.navigator.is_due(self.now_s, changed, &cost) {
             let decision = self.navigator.plan(self.now_s, robot, &cost);
+            tracing::debug!(t_s = self.now_s, ?decision, x = robot.x, y = robot.y, "planning round");
             self.recorder.planned(self.now_s, &decision, self.navigator.path_in_map());
             match decision {
                 PlanDecision::Adopted { .. } => {
@@ -274,7 +275,7 @@ impl Walker {
         if outcome.collided {
             return Some(Outcome::Collided);
         }
-        if status == FollowStatus::GoalReached {
+        if status == FollowStatus::GoalReached && self.navigator.aims_at_goal() {
             return Some(Outcome::ReachedGoal);
         }
         (self.mission_time_s() > self.config.time_limit_s).then_some(Outcome::TimedOut)
