@@ -12,7 +12,11 @@ use terrain::{QuadraticSigma, RangeNoiseModel};
 fn estimated_map_from_camera(flight: &sim::DroneFlight, t_s: f64) -> (Isometry3<f64>, [f64; 36]) {
     let mut covariance = [0.0; 36];
     for i in 0..6 {
-        covariance[i * 7] = if i < 3 { 1e-4 } else { 0.5f64.to_radians().powi(2) };
+        covariance[i * 7] = if i < 3 {
+            1e-4
+        } else {
+            0.5f64.to_radians().powi(2)
+        };
     }
     (flight.camera_pose_at(t_s), covariance)
 }
@@ -33,7 +37,10 @@ pub struct DroneConfig {
 
 impl Default for DroneConfig {
     fn default() -> Self {
-        Self { seed: 1, frame_period_s: 0.2 }
+        Self {
+            seed: 1,
+            frame_period_s: 0.2,
+        }
     }
 }
 
@@ -50,7 +57,11 @@ pub struct Drone {
 
 impl Drone {
     /// Errors when the scenario has no flight plan or its world cannot be built.
-    pub fn new(robot: RobotId, scenario: &sim::Scenario, config: DroneConfig) -> Result<Self, DroneError> {
+    pub fn new(
+        robot: RobotId,
+        scenario: &sim::Scenario,
+        config: DroneConfig,
+    ) -> Result<Self, DroneError> {
         let plan = scenario.drone.as_ref().ok_or(DroneError::NoFlightPlan)?;
         Ok(Self {
             robot,
@@ -84,7 +95,9 @@ impl Drone {
         let t_s = self.next_frame_s;
         self.next_frame_s += self.config.frame_period_s;
         let map_from_camera_true = self.flight.camera_pose_at(t_s);
-        let frame = self.camera.capture(&self.world, &map_from_camera_true, &mut self.rng);
+        let frame = self
+            .camera
+            .capture(&self.world, &map_from_camera_true, &mut self.rng);
         let (map_from_camera, covariance) = estimated_map_from_camera(&self.flight, t_s);
         self.frames += 1;
         Some(DepthBatch {
@@ -109,7 +122,11 @@ impl Drone {
                 c1: 0.0,
                 c2_per_m: config.noise.quadratic_per_m as f32,
             },
-            lateral: QuadraticSigma { c0_m: 0.001, c1: (1.0 / config.camera.focal_px) as f32, c2_per_m: 0.0 },
+            lateral: QuadraticSigma {
+                c0_m: 0.001,
+                c1: (1.0 / config.camera.focal_px) as f32,
+                c2_per_m: 0.0,
+            },
         }
     }
 
@@ -119,7 +136,10 @@ impl Drone {
             robot: self.robot.clone(),
             seq: Seq(0),
             stamp_secs: self.flight.duration_s(),
-            map_from_sensor: protocol::convert::pose_with_covariance(&Isometry3::identity(), [0.0; 36]),
+            map_from_sensor: protocol::convert::pose_with_covariance(
+                &Isometry3::identity(),
+                [0.0; 36],
+            ),
             noise: protocol::convert::noise_params(&RangeNoiseModel::stereo_depth()),
             max_height_m: None,
             points_in_sensor: Vec::new(),

@@ -7,7 +7,10 @@ use clap::Parser;
 use link::cli::TeamArgs;
 
 #[derive(Debug, Parser)]
-#[command(version, about = "Tandem drone agent: flies, senses depth and streams it to the map-server")]
+#[command(
+    version,
+    about = "Tandem drone agent: flies, senses depth and streams it to the map-server"
+)]
 struct Args {
     #[command(flatten)]
     team: TeamArgs,
@@ -48,7 +51,10 @@ async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<()> {
     let config = drone_agent::DroneRunConfig {
         team: args.team.team_id()?,
         robot: protocol::RobotId::new(args.robot.clone())?,
-        drone: drone_agent::DroneConfig { seed: args.seed, ..Default::default() },
+        drone: drone_agent::DroneConfig {
+            seed: args.seed,
+            ..Default::default()
+        },
         pace_bytes_per_sec: args.pace_bytes_per_s,
         flush_timeout: Duration::from_secs(120),
     };

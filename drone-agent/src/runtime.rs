@@ -42,10 +42,21 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
 ) -> anyhow::Result<DroneSummary> {
     let mut drone = Drone::new(config.robot.clone(), scenario, config.drone)?;
-    let keys = StreamKeys { team: config.team.clone(), robot: config.robot.clone(), stream: StreamKind::Depth };
-    let options = SenderOptions { pace_bytes_per_sec: config.pace_bytes_per_sec, ..SenderOptions::default() };
+    let keys = StreamKeys {
+        team: config.team.clone(),
+        robot: config.robot.clone(),
+        stream: StreamKind::Depth,
+    };
+    let options = SenderOptions {
+        pace_bytes_per_sec: config.pace_bytes_per_sec,
+        ..SenderOptions::default()
+    };
     let sender = ReliableSender::<DepthBatch>::new(&session, keys, options).await?;
-    info!(robot = config.robot.as_str(), duration_s = drone.flight_duration_s(), "drone taking off");
+    info!(
+        robot = config.robot.as_str(),
+        duration_s = drone.flight_duration_s(),
+        "drone taking off"
+    );
     let mut progress_at = 0.0;
     while !drone.flight_done() {
         let now = clock.now_secs();
@@ -54,7 +65,12 @@ pub async fn run(
         }
         if now >= progress_at {
             progress_at = now + 10.0;
-            info!(t_s = format!("{now:.1}"), frames = drone.frames_taken(), unacked = sender.unacked_count(), "drone flying");
+            info!(
+                t_s = format!("{now:.1}"),
+                frames = drone.frames_taken(),
+                unacked = sender.unacked_count(),
+                "drone flying"
+            );
         }
         tokio::select! {
             _ = shutdown.changed() => break,
@@ -63,14 +79,20 @@ pub async fn run(
     }
     if drone.flight_done() {
         sender.send(drone.completion_marker()).await?;
-        info!(frames = drone.frames_taken(), "flight complete; waiting for acknowledgements");
+        info!(
+            frames = drone.frames_taken(),
+            "flight complete; waiting for acknowledgements"
+        );
     }
     let all_acknowledged = tokio::select! {
         acked = sender.flush(config.flush_timeout) => acked,
         _ = shutdown.changed() => sender.unacked_count() == 0,
     };
     if !all_acknowledged {
-        warn!(unacked = sender.unacked_count(), "stopping with unacknowledged depth batches");
+        warn!(
+            unacked = sender.unacked_count(),
+            "stopping with unacknowledged depth batches"
+        );
     }
     let stats = sender.stats();
     Ok(DroneSummary {

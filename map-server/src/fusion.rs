@@ -16,7 +16,10 @@ use protocol::convert as wire;
 #[derive(Debug, Error, PartialEq)]
 pub enum FusionError {
     #[error("patch geometry {got:?} does not match the team map {expected:?}")]
-    GeometryMismatch { expected: GridGeometry, got: GridGeometry },
+    GeometryMismatch {
+        expected: GridGeometry,
+        got: GridGeometry,
+    },
 }
 
 /// The server's map and the sequence of batches cut from it.
@@ -70,7 +73,10 @@ impl TeamTerrain {
     pub fn ingest_patch(&mut self, patch: &TerrainPatch) -> Result<usize, FusionError> {
         let got = wire::geometry(&patch.geometry);
         if got != *self.map.geometry() {
-            return Err(FusionError::GeometryMismatch { expected: *self.map.geometry(), got });
+            return Err(FusionError::GeometryMismatch {
+                expected: *self.map.geometry(),
+                got,
+            });
         }
         let cells = wire::cell_updates(self.map.geometry(), &patch.cells);
         self.map.fuse_cells(&cells);

@@ -7,7 +7,10 @@ use clap::Parser;
 use link::cli::TeamArgs;
 
 #[derive(Debug, Parser)]
-#[command(version, about = "Tandem map-server: fuses the team's terrain data and serves map batches")]
+#[command(
+    version,
+    about = "Tandem map-server: fuses the team's terrain data and serves map batches"
+)]
 struct Args {
     #[command(flatten)]
     team: TeamArgs,

@@ -40,7 +40,9 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
 ) -> anyhow::Result<ServerSummary> {
     let store = Arc::new(match &config.database {
-        Some(path) => BatchStore::open(path).with_context(|| format!("opening {}", path.display()))?,
+        Some(path) => {
+            BatchStore::open(path).with_context(|| format!("opening {}", path.display()))?
+        }
         None => BatchStore::in_memory(),
     });
     let mut terrain = TeamTerrain::new(config.geometry);
@@ -48,19 +50,35 @@ pub async fn run(
     if !store.is_empty() {
         info!(batches = store.len(), "restored the map from the database");
     }
-    let selector = |stream| StreamSelector { team: config.team.clone(), stream, robot: None };
-    let mut depth =
-        ReliableReceiver::<DepthBatch>::new(&session, selector(StreamKind::Depth), ReceiverOptions::default()).await?;
-    let mut patches =
-        ReliableReceiver::<TerrainPatch>::new(&session, selector(StreamKind::TerrainPatch), ReceiverOptions::default())
-            .await?;
+    let selector = |stream| StreamSelector {
+        team: config.team.clone(),
+        stream,
+        robot: None,
+    };
+    let mut depth = ReliableReceiver::<DepthBatch>::new(
+        &session,
+        selector(StreamKind::Depth),
+        ReceiverOptions::default(),
+    )
+    .await?;
+    let mut patches = ReliableReceiver::<TerrainPatch>::new(
+        &session,
+        selector(StreamKind::TerrainPatch),
+        ReceiverOptions::default(),
+    )
+    .await?;
     let _queryable = serve_batches(&session, &config.team, store.clone()).await?;
-    let publisher = BatchPublisher::new(&session, &config.team, BatchPublisherOptions::default()).await?;
+    let publisher =
+        BatchPublisher::new(&session, &config.team, BatchPublisherOptions::default()).await?;
     let mut ticker = tokio::time::interval(clock.wall_duration(config.batch_period_s));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut done_drones: BTreeSet<RobotId> = BTreeSet::new();
     let mut summary = ServerSummary::default();
-    info!(team = config.team.as_str(), cells = config.geometry.cell_count(), "map-server running");
+    info!(
+        team = config.team.as_str(),
+        cells = config.geometry.cell_count(),
+        "map-server running"
+    );
     loop {
         tokio::select! {
             _ = shutdown.changed() => break,

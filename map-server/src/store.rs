@@ -16,7 +16,10 @@ pub enum StoreError {
     #[error("batch store database: {0}")]
     Database(#[from] redb::Error),
     #[error("stored batch {id} does not decode: {source}")]
-    Corrupt { id: u64, source: protocol::DecodeError },
+    Corrupt {
+        id: u64,
+        source: protocol::DecodeError,
+    },
     #[error("batch does not encode: {0}")]
     Encode(protocol::EncodeError),
     #[error("batch {got} does not follow batch {expected:?}")]
@@ -37,7 +40,10 @@ pub struct BatchStore {
 impl BatchStore {
     /// A store that lives only in memory.
     pub fn in_memory() -> Self {
-        Self { db: None, batches: RwLock::new(Vec::new()) }
+        Self {
+            db: None,
+            batches: RwLock::new(Vec::new()),
+        }
     }
 
     /// Opens (or creates) the database at `path` and loads every batch it holds.
@@ -53,14 +59,21 @@ impl BatchStore {
             let (id, bytes) = entry.map_err(db_error)?;
             let id = id.value();
             if id != batches.len() as u64 {
-                return Err(StoreError::OutOfOrder { got: id, expected: Some(batches.len() as u64) });
+                return Err(StoreError::OutOfOrder {
+                    got: id,
+                    expected: Some(batches.len() as u64),
+                });
             }
-            let batch = protocol::decode(bytes.value()).map_err(|source| StoreError::Corrupt { id, source })?;
+            let batch = protocol::decode(bytes.value())
+                .map_err(|source| StoreError::Corrupt { id, source })?;
             batches.push(batch);
         }
         drop(table);
         drop(txn);
-        Ok(Self { db: Some(db), batches: RwLock::new(batches) })
+        Ok(Self {
+            db: Some(db),
+            batches: RwLock::new(batches),
+        })
     }
 
     fn read(&self) -> std::sync::RwLockReadGuard<'_, Vec<TerrainBatch>> {
@@ -89,14 +102,19 @@ impl BatchStore {
         let mut batches = self.batches.write().unwrap_or_else(PoisonError::into_inner);
         let expected = batches.len() as u64;
         if batch.batch.0 != expected {
-            return Err(StoreError::OutOfOrder { got: batch.batch.0, expected: expected.checked_sub(1) });
+            return Err(StoreError::OutOfOrder {
+                got: batch.batch.0,
+                expected: expected.checked_sub(1),
+            });
         }
         if let Some(db) = &self.db {
             let bytes = protocol::encode(&batch).map_err(StoreError::Encode)?;
             let txn = db.begin_write().map_err(db_error)?;
             {
                 let mut table = txn.open_table(BATCHES).map_err(db_error)?;
-                table.insert(batch.batch.0, bytes.as_slice()).map_err(db_error)?;
+                table
+                    .insert(batch.batch.0, bytes.as_slice())
+                    .map_err(db_error)?;
             }
             txn.commit().map_err(db_error)?;
         }
@@ -107,7 +125,9 @@ impl BatchStore {
 
 impl link::BatchStore for BatchStore {
     fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, link::StoreError> {
-        Ok(usize::try_from(id.0).ok().and_then(|i| self.read().get(i).cloned()))
+        Ok(usize::try_from(id.0)
+            .ok()
+            .and_then(|i| self.read().get(i).cloned()))
     }
 
     fn latest(&self) -> Result<Option<BatchId>, link::StoreError> {
@@ -125,8 +145,17 @@ mod tests {
             batch: BatchId(id),
             base: id.checked_sub(1).map(BatchId),
             stamp_secs: id as f64,
-            geometry: GridGeometryWire { resolution_m: 0.1, origin_m: [0.0, 0.0], cols: 4, rows: 4 },
-            cells: vec![CellWire { index: id as u32, height_m: 0.5, variance_m2: 1e-4 }],
+            geometry: GridGeometryWire {
+                resolution_m: 0.1,
+                origin_m: [0.0, 0.0],
+                cols: 4,
+                rows: 4,
+            },
+            cells: vec![CellWire {
+                index: id as u32,
+                height_m: 0.5,
+                variance_m2: 1e-4,
+            }],
             complete: false,
         }
     }
@@ -145,6 +174,10 @@ mod tests {
         let store = BatchStore::open(&path).unwrap();
         assert_eq!(store.latest_id(), Some(BatchId(2)));
         assert_eq!(store.all(), (0..3).map(batch).collect::<Vec<_>>());
-        assert!(link::BatchStore::batch(&store, BatchId(3)).unwrap().is_none());
+        assert!(
+            link::BatchStore::batch(&store, BatchId(3))
+                .unwrap()
+                .is_none()
+        );
     }
 }

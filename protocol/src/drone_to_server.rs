@@ -43,7 +43,10 @@ fn quadratic_sigma(field: &'static str, c: [f32; 3]) -> Result<(), ValidationErr
         f64::NEG_INFINITY
     };
     if c0 < 0.0 || c2 < 0.0 || minimum < -1e-9 {
-        return Err(ValidationError::Negative { field, value: minimum.min(c0).min(c2) });
+        return Err(ValidationError::Negative {
+            field,
+            value: minimum.min(c0).min(c2),
+        });
     }
     Ok(())
 }

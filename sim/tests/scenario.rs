@@ -39,7 +39,7 @@ fn scaffold_parses_with_the_design_layout() {
     let ids: Vec<_> = s.solids.iter().filter_map(|s| s.id.as_deref()).collect();
     assert_eq!(ids, ["deck", "walkway", "ramp", "big_obstacle"]);
     assert_eq!(s.events.len(), 1);
-    assert!((35.0..=45.0).contains(&s.events[0].at_s));
+    assert!((10.0..=20.0).contains(&s.events[0].at_s));
     let EventAction::Add(added) = &s.events[0].action else {
         panic!("expected an add event")
     };

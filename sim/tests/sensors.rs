@@ -168,13 +168,21 @@ fn drone_depth_points_land_on_the_true_surface() {
     let mut errors = Vec::new();
     for k in 0..20 {
         let map_from_camera = flight.camera_pose_at(k as f64 * 3.0);
-        for p in camera.capture(&world, &map_from_camera, &mut rng).points_in_camera {
-            let q = map_from_camera * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        for p in camera
+            .capture(&world, &map_from_camera, &mut rng)
+            .points_in_camera
+        {
+            let q = map_from_camera
+                * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
             errors.push((q.z - world.height_at(q.x, q.y)).abs());
         }
     }
     errors.sort_by(f64::total_cmp);
     let median = errors[errors.len() / 2];
     assert!(errors.len() > 10_000);
-    assert!(median < 0.03, "median height error {median} m over {} points", errors.len());
+    assert!(
+        median < 0.03,
+        "median height error {median} m over {} points",
+        errors.len()
+    );
 }

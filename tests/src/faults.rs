@@ -10,10 +10,16 @@ use zenoh::Session;
 
 /// Every key a Tandem program of team `team` listens on.
 pub fn team_keys(team: &TeamId) -> Vec<String> {
-    let robots = ["drone1", "walker1"].into_iter().filter_map(|r| RobotId::new(r).ok());
+    let robots = ["drone1", "walker1"]
+        .into_iter()
+        .filter_map(|r| RobotId::new(r).ok());
     let mut all = Vec::new();
     for robot in &robots.collect::<Vec<_>>() {
-        for stream in [StreamKind::Depth, StreamKind::TerrainPatch, StreamKind::Telemetry] {
+        for stream in [
+            StreamKind::Depth,
+            StreamKind::TerrainPatch,
+            StreamKind::Telemetry,
+        ] {
             all.push(keys::robot_stream(team, robot, stream));
             all.push(keys::ack(team, robot, stream));
         }
@@ -25,7 +31,12 @@ pub fn team_keys(team: &TeamId) -> Vec<String> {
 
 /// Publishes random bytes (random lengths, sometimes a valid-looking header) on every
 /// team key every 20 ms until `shutdown`.
-pub async fn spray_garbage(session: Session, team: TeamId, seed: u64, mut shutdown: watch::Receiver<bool>) {
+pub async fn spray_garbage(
+    session: Session,
+    team: TeamId,
+    seed: u64,
+    mut shutdown: watch::Receiver<bool>,
+) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6a7b);
     let keys = team_keys(&team);
     loop {

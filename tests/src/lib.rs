@@ -60,7 +60,12 @@ pub fn free_port() -> anyhow::Result<u16> {
 }
 
 fn walker_config(opts: &MissionOptions) -> WalkerConfig {
-    let mut walker = WalkerConfig { mode: opts.mode, seed: opts.seed, laser_enabled: opts.walker_laser, ..Default::default() };
+    let mut walker = WalkerConfig {
+        mode: opts.mode,
+        seed: opts.seed,
+        laser_enabled: opts.walker_laser,
+        ..Default::default()
+    };
     walker.navigator.planner = opts.planner;
     walker
 }
@@ -71,13 +76,26 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
     let team = TeamId::new("mission").context("team id")?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
     let clock = Clock::scaled(SystemTime::now(), opts.rate).context("clock")?;
-    let server_session = link::open_session(&LinkConfig::router(endpoint.clone())).await.context("server session")?;
-    let drone_session = link::open_session(&LinkConfig::client(endpoint.clone())).await.context("drone session")?;
-    let walker_session = link::open_session(&LinkConfig::client(endpoint.clone())).await.context("walker session")?;
+    let server_session = link::open_session(&LinkConfig::router(endpoint.clone()))
+        .await
+        .context("server session")?;
+    let drone_session = link::open_session(&LinkConfig::client(endpoint.clone()))
+        .await
+        .context("drone session")?;
+    let walker_session = link::open_session(&LinkConfig::client(endpoint.clone()))
+        .await
+        .context("walker session")?;
     let (stop, shutdown) = tokio::sync::watch::channel(false);
     if opts.garbage {
-        let session = link::open_session(&LinkConfig::client(endpoint)).await.context("garbage session")?;
-        tokio::spawn(faults::spray_garbage(session, team.clone(), opts.seed, shutdown.clone()));
+        let session = link::open_session(&LinkConfig::client(endpoint))
+            .await
+            .context("garbage session")?;
+        tokio::spawn(faults::spray_garbage(
+            session,
+            team.clone(),
+            opts.seed,
+            shutdown.clone(),
+        ));
     }
 
     let server_config = map_server::ServerConfig {
@@ -87,18 +105,33 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         drones_expected: 1,
         database: None,
     };
-    let server = tokio::spawn(map_server::run(server_config, server_session, clock, shutdown.clone()));
+    let server = tokio::spawn(map_server::run(
+        server_config,
+        server_session,
+        clock,
+        shutdown.clone(),
+    ));
     let drone_config = drone_agent::DroneRunConfig {
         team: team.clone(),
         robot: RobotId::new("drone1").context("robot id")?,
-        drone: drone_agent::DroneConfig { seed: opts.seed, ..Default::default() },
+        drone: drone_agent::DroneConfig {
+            seed: opts.seed,
+            ..Default::default()
+        },
         pace_bytes_per_sec: None,
         flush_timeout: Duration::from_secs(60),
     };
     let drone_scenario = scenario.clone();
     let drone_shutdown = shutdown.clone();
     let drone = tokio::spawn(async move {
-        drone_agent::run(drone_config, &drone_scenario, drone_session, clock, drone_shutdown).await
+        drone_agent::run(
+            drone_config,
+            &drone_scenario,
+            drone_session,
+            clock,
+            drone_shutdown,
+        )
+        .await
     });
     let walker_config = walker_agent::WalkerRunConfig {
         team,
@@ -108,7 +141,14 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
     };
     let walker_scenario = scenario.clone();
     let mut walker = tokio::spawn(async move {
-        walker_agent::run(walker_config, &walker_scenario, walker_session, clock, shutdown).await
+        walker_agent::run(
+            walker_config,
+            &walker_scenario,
+            walker_session,
+            clock,
+            shutdown,
+        )
+        .await
     });
     let (mut server, mut drone) = (server, drone);
     let mut drone_summary = None;
@@ -131,10 +171,29 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         None => drone.await.context("drone task")??,
     };
     let network = [
-        ("drone/depth".to_string(), StreamSummary { messages: drone.messages, bytes: drone.bytes, resends: drone.resends }),
-        ("server/terrain_batch".to_string(), StreamSummary { messages: server.batches_published, bytes: 0, resends: 0 }),
+        (
+            "drone/depth".to_string(),
+            StreamSummary {
+                messages: drone.messages,
+                bytes: drone.bytes,
+                resends: drone.resends,
+            },
+        ),
+        (
+            "server/terrain_batch".to_string(),
+            StreamSummary {
+                messages: server.batches_published,
+                bytes: 0,
+                resends: 0,
+            },
+        ),
     ];
-    Ok(walker_agent::finish(&run, &scenario, network, opts.out.as_deref())?)
+    Ok(walker_agent::finish(
+        &run,
+        &scenario,
+        network,
+        opts.out.as_deref(),
+    )?)
 }
 
 /// The three programs of a team, started as separate processes.
@@ -150,8 +209,20 @@ pub fn run_as_processes(opts: &MissionOptions, bin_dir: &Path) -> anyhow::Result
     let port = free_port()?;
     let epoch = SystemTime::now().duration_since(UNIX_EPOCH)?.as_secs_f64();
     let common = |cmd: &mut Command| {
-        cmd.args(["--team", "mission", "--rate", &opts.rate.to_string(), "--epoch-unix-s", &epoch.to_string()])
-            .args(["--scenario", &opts.scenario, "--seed", &opts.seed.to_string()]);
+        cmd.args([
+            "--team",
+            "mission",
+            "--rate",
+            &opts.rate.to_string(),
+            "--epoch-unix-s",
+            &epoch.to_string(),
+        ])
+        .args([
+            "--scenario",
+            &opts.scenario,
+            "--seed",
+            &opts.seed.to_string(),
+        ]);
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut server = Command::new(bin_dir.join("map-server"));
@@ -163,8 +234,17 @@ pub fn run_as_processes(opts: &MissionOptions, bin_dir: &Path) -> anyhow::Result
     let mut walker = Command::new(bin_dir.join("walker-agent"));
     common(&mut walker);
     walker.args(["--connect", &endpoint, "--mode", opts.mode.as_str()]);
-    walker.args(["--walker-laser", if opts.walker_laser { "on" } else { "off" }]);
-    walker.args(["--planner", match opts.planner { PlannerKind::RrtStar => "rrt-star", PlannerKind::StraightLine => "straight-line" }]);
+    walker.args([
+        "--walker-laser",
+        if opts.walker_laser { "on" } else { "off" },
+    ]);
+    walker.args([
+        "--planner",
+        match opts.planner {
+            PlannerKind::RrtStar => "rrt-star",
+            PlannerKind::StraightLine => "straight-line",
+        },
+    ]);
     if let Some(out) = &opts.out {
         walker.arg("--out").arg(out);
     }

@@ -21,8 +21,15 @@ pub struct StepOutcome {
 /// A solid put down by a scenario event, as the scorer describes it.
 #[derive(Debug, Clone, PartialEq)]
 pub enum WorldChange {
-    Added { id: String, min: Point2<f64>, max: Point2<f64>, top_m: f64 },
-    Removed { id: String },
+    Added {
+        id: String,
+        min: Point2<f64>,
+        max: Point2<f64>,
+        top_m: f64,
+    },
+    Removed {
+        id: String,
+    },
 }
 
 pub struct SimulatedWalker {
@@ -74,12 +81,17 @@ impl SimulatedWalker {
     /// off) and says what changed.
     pub fn advance_world_to(&mut self, mission_s: f64) -> Vec<WorldChange> {
         let mut changes = Vec::new();
-        while let Some(event) = self.events.get(self.next_event).filter(|e| e.at_s <= mission_s) {
+        while let Some(event) = self
+            .events
+            .get(self.next_event)
+            .filter(|e| e.at_s <= mission_s)
+        {
             changes.push(describe(event));
             self.next_event += 1;
         }
         if !changes.is_empty() && self.world.advance_to(mission_s) {
-            self.truth = TruthMap::new(&self.world, self.truth.geometry(), TruthCriteria::default());
+            self.truth =
+                TruthMap::new(&self.world, self.truth.geometry(), TruthCriteria::default());
         }
         changes
     }
@@ -87,17 +99,29 @@ impl SimulatedWalker {
     /// One laser period's points in the laser frame, taken from the true pose.
     pub fn scan_laser(&self, now_s: f64, duration_s: f64, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
         let map_from_laser = self.base.pose_3d() * self.laser_mount;
-        self.laser.scan(&self.world, &map_from_laser, now_s, duration_s, rng).points_in_laser
+        self.laser
+            .scan(&self.world, &map_from_laser, now_s, duration_s, rng)
+            .points_in_laser
     }
 
     pub fn step(&mut self, command: navigation::VelocityCommand, dt_s: f64) -> StepOutcome {
-        let cmd = sim::VelocityCommand { vx_mps: command.vx_mps, vy_mps: command.vy_mps, yaw_rate_radps: command.yaw_rate_radps };
+        let cmd = sim::VelocityCommand {
+            vx_mps: command.vx_mps,
+            vy_mps: command.vy_mps,
+            yaw_rate_radps: command.yaw_rate_radps,
+        };
         let outcome = self.base.step(cmd, dt_s, &self.world);
         let (fell, collided) = match outcome {
-            sim::StepOutcome::Incident(incident) => (incident.kind.is_fall(), !incident.kind.is_fall()),
+            sim::StepOutcome::Incident(incident) => {
+                (incident.kind.is_fall(), !incident.kind.is_fall())
+            }
             _ => (false, false),
         };
-        StepOutcome { fell, collided, clearance_m: self.truth.clearance_m(self.position()) }
+        StepOutcome {
+            fell,
+            collided,
+            clearance_m: self.truth.clearance_m(self.position()),
+        }
     }
 }
 
@@ -105,7 +129,12 @@ fn describe(event: &TimedEvent) -> WorldChange {
     match &event.action {
         EventAction::Add(solid) => {
             let (min, max, top_m) = footprint(solid);
-            WorldChange::Added { id: solid.id.clone().unwrap_or_else(|| "unnamed".into()), min, max, top_m }
+            WorldChange::Added {
+                id: solid.id.clone().unwrap_or_else(|| "unnamed".into()),
+                min,
+                max,
+                top_m,
+            }
         }
         EventAction::Remove(id) => WorldChange::Removed { id: id.clone() },
     }
@@ -113,28 +142,65 @@ fn describe(event: &TimedEvent) -> WorldChange {
 
 /// Axis-aligned footprint and top height of a solid.
 fn footprint(solid: &Solid) -> (Point2<f64>, Point2<f64>, f64) {
-    let rect = |r: &Rect| (Point2::new(r.x_m[0], r.y_m[0]), Point2::new(r.x_m[1], r.y_m[1]));
+    let rect = |r: &Rect| {
+        (
+            Point2::new(r.x_m[0], r.y_m[0]),
+            Point2::new(r.x_m[1], r.y_m[1]),
+        )
+    };
     match &solid.shape {
-        SolidShape::Box { center_xy_m, base_z_m, size_m, yaw_rad } => {
+        SolidShape::Box {
+            center_xy_m,
+            base_z_m,
+            size_m,
+            yaw_rad,
+        } => {
             let (s, c) = yaw_rad.sin_cos();
             let hx = 0.5 * (size_m[0] * c.abs() + size_m[1] * s.abs());
             let hy = 0.5 * (size_m[0] * s.abs() + size_m[1] * c.abs());
             let [x, y] = *center_xy_m;
-            (Point2::new(x - hx, y - hy), Point2::new(x + hx, y + hy), base_z_m + size_m[2])
+            (
+                Point2::new(x - hx, y - hy),
+                Point2::new(x + hx, y + hy),
+                base_z_m + size_m[2],
+            )
         }
-        SolidShape::Ramp { footprint, high_z_m, .. } => {
+        SolidShape::Ramp {
+            footprint,
+            high_z_m,
+            ..
+        } => {
             let (a, b) = rect(footprint);
             (a, b, *high_z_m)
         }
-        SolidShape::Stairs { footprint, base_z_m, height_m, .. } => {
+        SolidShape::Stairs {
+            footprint,
+            base_z_m,
+            height_m,
+            ..
+        } => {
             let (a, b) = rect(footprint);
             (a, b, base_z_m + height_m)
         }
-        SolidShape::Cylinder { center_xy_m, base_z_m, radius_m, height_m } => {
+        SolidShape::Cylinder {
+            center_xy_m,
+            base_z_m,
+            radius_m,
+            height_m,
+        } => {
             let [x, y] = *center_xy_m;
-            (Point2::new(x - radius_m, y - radius_m), Point2::new(x + radius_m, y + radius_m), base_z_m + height_m)
+            (
+                Point2::new(x - radius_m, y - radius_m),
+                Point2::new(x + radius_m, y + radius_m),
+                base_z_m + height_m,
+            )
         }
-        SolidShape::RoughPatch { footprint, base_z_m, amplitude_m, .. } => {
+        SolidShape::RoughPatch {
+            footprint,
+            base_z_m,
+            amplitude_m,
+            ..
+        } => {
             let (a, b) = rect(footprint);
             (a, b, base_z_m + amplitude_m)
         }

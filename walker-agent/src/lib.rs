@@ -36,11 +36,21 @@ pub fn finish(
     out: Option<&Path>,
 ) -> anyhow::Result<MissionReport> {
     let walker = &run.walker;
-    let truth = scoring::GroundTruth::of(walker.world(), scenario.map_geometry(), &walker.config().traversability);
+    let truth = scoring::GroundTruth::of(
+        walker.world(),
+        scenario.map_geometry(),
+        &walker.config().traversability,
+    );
     let mut report = walker.report(scenario, &truth, run.wall_time_s);
     report.walker.batches_fetched = run.batches_fetched;
-    let patches = StreamSummary { messages: run.patches.messages, bytes: run.patches.bytes, resends: run.patches.resends };
-    report.network.insert("walker/terrain_patch".into(), patches);
+    let patches = StreamSummary {
+        messages: run.patches.messages,
+        bytes: run.patches.bytes,
+        resends: run.patches.resends,
+    };
+    report
+        .network
+        .insert("walker/terrain_patch".into(), patches);
     report.network.extend(network);
     if let Some(out) = out {
         let drone_trajectory = scenario

@@ -4,8 +4,8 @@
 use std::collections::BTreeMap;
 
 use terrain::{
-    CellIndex, CellRect, CellUpdate, ElevationMap, Grid, GridGeometry, RangeScan, TraversabilityMap,
-    TraversabilityParams,
+    CellIndex, CellRect, CellUpdate, ElevationMap, Grid, GridGeometry, RangeScan,
+    TraversabilityMap, TraversabilityParams,
 };
 
 /// Elevation and traversability on the walker, plus the laser cells not yet sent.
@@ -58,8 +58,11 @@ impl LocalTerrain {
     /// empty cells are filled, the walker's own measurements are kept); a later batch
     /// refines the server's earlier values of the same cell.
     pub fn apply_server_cells(&mut self, cells: &[CellUpdate]) -> CellRect {
-        let fresh: Vec<CellUpdate> =
-            cells.iter().copied().filter(|u| self.measured_here.get(u.cell).is_some_and(|own| !own)).collect();
+        let fresh: Vec<CellUpdate> = cells
+            .iter()
+            .copied()
+            .filter(|u| self.measured_here.get(u.cell).is_some_and(|own| !own))
+            .collect();
         let changed = self.elevation.overwrite_cells(&fresh);
         // Filled cells came from the server; they are not the walker's news to report.
         self.elevation.take_changed();
@@ -80,7 +83,9 @@ impl LocalTerrain {
 
     /// Laser cells measured since the last call, for the next patch to the server.
     pub fn take_unsent_laser_cells(&mut self) -> Vec<CellUpdate> {
-        std::mem::take(&mut self.unsent_laser_cells).into_values().collect()
+        std::mem::take(&mut self.unsent_laser_cells)
+            .into_values()
+            .collect()
     }
 
     /// The rectangle changed since the previous call (empty when nothing did).
@@ -124,7 +129,8 @@ fn mark_hidden_steps(
     let g = *elevation.geometry();
     let outer = region.grown(radius, &g.bounds());
     let (w, h) = (outer.cols() as usize, outer.rows() as usize);
-    let local = |c: CellIndex| (c.row - outer.min.row) as usize * w + (c.col - outer.min.col) as usize;
+    let local =
+        |c: CellIndex| (c.row - outer.min.row) as usize * w + (c.col - outer.min.col) as usize;
     let mut filled = vec![f32::NAN; w * h];
     let mut depth = vec![u32::MAX; w * h];
     let mut queue = std::collections::VecDeque::new();
@@ -168,7 +174,10 @@ fn neighbours(c: CellIndex, rect: &CellRect) -> impl Iterator<Item = CellIndex> 
         .flat_map(|dy| (-1i64..=1).map(move |dx| (dx, dy)))
         .filter(|&d| d != (0, 0))
         .filter_map(move |(dx, dy)| {
-            let n = CellIndex::new(u32::try_from(i64::from(c.col) + dx).ok()?, u32::try_from(i64::from(c.row) + dy).ok()?);
+            let n = CellIndex::new(
+                u32::try_from(i64::from(c.col) + dx).ok()?,
+                u32::try_from(i64::from(c.row) + dy).ok()?,
+            );
             rect.contains(n).then_some(n)
         })
 }
@@ -189,8 +198,18 @@ mod tests {
             .iter()
             .filter_map(|c| {
                 let x = g.center_of(c).x;
-                let height_m = if x < 0.8 { 0.5 } else if x > 1.1 { 0.0 } else { return None };
-                Some(CellUpdate { cell: c, height_m, variance_m2: 1e-4 })
+                let height_m = if x < 0.8 {
+                    0.5
+                } else if x > 1.1 {
+                    0.0
+                } else {
+                    return None;
+                };
+                Some(CellUpdate {
+                    cell: c,
+                    height_m,
+                    variance_m2: 1e-4,
+                })
             })
             .filter(|u| g.center_of(u.cell).y < 1.5)
             .collect();
@@ -205,7 +224,13 @@ mod tests {
         // A one-cell hole in the walkway fills flat: unknown, not blocked.
         let hole = g.cell_at(Point2::new(0.5, 0.5)).unwrap();
         let mut holed = LocalTerrain::new(g, TraversabilityParams::default(), 0.36);
-        holed.apply_server_cells(&cells.iter().copied().filter(|u| u.cell != hole).collect::<Vec<_>>());
+        holed.apply_server_cells(
+            &cells
+                .iter()
+                .copied()
+                .filter(|u| u.cell != hole)
+                .collect::<Vec<_>>(),
+        );
         assert!(holed.planning_layer()[hole].is_nan());
     }
 }

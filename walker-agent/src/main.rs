@@ -11,7 +11,10 @@ use link::cli::TeamArgs;
 use walker_agent::{Mode, PlannerKind, WalkerConfig};
 
 #[derive(Debug, Parser)]
-#[command(version, about = "Tandem walker agent: maps with its laser, plans with RRT* and walks")]
+#[command(
+    version,
+    about = "Tandem walker agent: maps with its laser, plans with RRT* and walks"
+)]
 struct Args {
     #[command(flatten)]
     team: TeamArgs,
@@ -62,7 +65,12 @@ fn main() -> ExitCode {
 
 #[tokio::main]
 async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
-    let mut walker = WalkerConfig { mode: args.mode, seed: args.seed, laser_enabled: args.walker_laser == OnOff::On, ..Default::default() };
+    let mut walker = WalkerConfig {
+        mode: args.mode,
+        seed: args.seed,
+        laser_enabled: args.walker_laser == OnOff::On,
+        ..Default::default()
+    };
     walker.navigator.planner = args.planner;
     let config = walker_agent::WalkerRunConfig {
         team: args.team.team_id()?,

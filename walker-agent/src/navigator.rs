@@ -48,7 +48,10 @@ impl Default for NavigatorConfig {
             iterations: 4000,
             rrt: RrtStarConfig::default(),
             // The circle around the feet (±0.25, ±0.15 m) with a little margin.
-            footprint: FootprintParams { footprint_radius_m: 0.28, ..FootprintParams::default() },
+            footprint: FootprintParams {
+                footprint_radius_m: 0.28,
+                ..FootprintParams::default()
+            },
             start_search_radius_m: 0.25,
             goal_search_radius_m: 0.6,
             retry_after_failure_s: 0.5,
@@ -110,11 +113,20 @@ impl Navigator {
     /// True when a planning round is due: no plan yet, the period elapsed, or the map
     /// changed under the current path so that it is no longer valid.
     pub fn is_due(&self, now_s: f64, changed: CellRect, cost: &TraversabilityCost) -> bool {
-        if self.last_failure_s.is_some_and(|t| now_s - t < self.config.retry_after_failure_s) {
+        if self
+            .last_failure_s
+            .is_some_and(|t| now_s - t < self.config.retry_after_failure_s)
+        {
             return false;
         }
-        let Some(last) = self.last_plan_s else { return true };
-        let period_s = if self.aims_at_goal { self.config.replan_period_s } else { self.config.retry_after_failure_s };
+        let Some(last) = self.last_plan_s else {
+            return true;
+        };
+        let period_s = if self.aims_at_goal {
+            self.config.replan_period_s
+        } else {
+            self.config.retry_after_failure_s
+        };
         if self.path_in_map.is_empty() || now_s - last >= period_s {
             return true;
         }
@@ -125,14 +137,22 @@ impl Navigator {
 
     /// Plans from `robot_in_map` and adopts the new plan when the old one is invalid or
     /// the new one is cheaper on the current map.
-    pub fn plan(&mut self, now_s: f64, robot_in_map: Point2<f64>, cost: &TraversabilityCost) -> PlanDecision {
+    pub fn plan(
+        &mut self,
+        now_s: f64,
+        robot_in_map: Point2<f64>,
+        cost: &TraversabilityCost,
+    ) -> PlanDecision {
         self.last_plan_s = Some(now_s);
         self.rounds += 1;
         if self.config.planner == PlannerKind::StraightLine {
             let first = self.path_in_map.is_empty();
             self.path_in_map = vec![robot_in_map, self.goal];
             self.aims_at_goal = true;
-            return PlanDecision::Adopted { cost: Cost(0.0), changed: !first };
+            return PlanDecision::Adopted {
+                cost: Cost(0.0),
+                changed: !first,
+            };
         }
         let old = self.current_from(robot_in_map);
         let old_cost = old.as_deref().and_then(|p| path_cost(cost, p));
@@ -147,7 +167,10 @@ impl Navigator {
                 self.aims_at_goal = path.last() == Some(&self.goal);
                 self.path_in_map = path;
                 self.last_failure_s = None;
-                PlanDecision::Adopted { cost: new_cost, changed }
+                PlanDecision::Adopted {
+                    cost: new_cost,
+                    changed,
+                }
             }
             (Err(_), Some(_)) => PlanDecision::Kept,
             (Err(status), None) => {
@@ -176,9 +199,14 @@ impl Navigator {
         warm_start: Option<&[Point2<f64>]>,
         cost: &TraversabilityCost,
     ) -> Result<(Vec<Point2<f64>>, Cost), PlannerStatus> {
-        let start = valid_near(robot, self.config.start_search_radius_m, cost).ok_or(PlannerStatus::InvalidStart)?;
-        let goal = valid_near(self.goal, self.config.goal_search_radius_m, cost).ok_or(PlannerStatus::InvalidGoal)?;
-        let config = RrtStarConfig { seed: self.config.rrt.seed.wrapping_add(self.rounds), ..self.config.rrt };
+        let start = valid_near(robot, self.config.start_search_radius_m, cost)
+            .ok_or(PlannerStatus::InvalidStart)?;
+        let goal = valid_near(self.goal, self.config.goal_search_radius_m, cost)
+            .ok_or(PlannerStatus::InvalidGoal)?;
+        let config = RrtStarConfig {
+            seed: self.config.rrt.seed.wrapping_add(self.rounds),
+            ..self.config.rrt
+        };
         let planner = RrtStar::new(cost, cost, cost.sampling_bounds(), config)
             .map_err(|_| PlannerStatus::InvalidStart)?;
         let budget = Termination::iterations(self.config.iterations);
@@ -187,7 +215,8 @@ impl Navigator {
         if plan.status != PlannerStatus::ExactSolution {
             // A narrow passage the samples missed: seed the tree with the any-angle grid
             // path (Theta*), so RRT* still optimises but no longer has to discover it.
-            let seed = navigation::shortest_feasible_path(cost, start, goal).map_err(|_| plan.status)?;
+            let seed =
+                navigation::shortest_feasible_path(cost, start, goal).map_err(|_| plan.status)?;
             plan = planner.plan_from(start, goal, Some(&seed.path[1..]), &budget);
         }
         if plan.status != PlannerStatus::ExactSolution {
@@ -223,7 +252,8 @@ fn valid_near(p: Point2<f64>, radius_m: f64, cost: &TraversabilityCost) -> Optio
 }
 
 fn path_is_valid<O: OptimizationObjective>(objective: &O, path: &[Point2<f64>]) -> bool {
-    path.windows(2).all(|w| objective.edge_cost(w[0], w[1]).is_some())
+    path.windows(2)
+        .all(|w| objective.edge_cost(w[0], w[1]).is_some())
 }
 
 /// Whether the changed rectangle comes within a footprint of any path edge.
@@ -231,7 +261,10 @@ fn touches(path: &[Point2<f64>], changed: CellRect, cost: &TraversabilityCost) -
     let g = cost.geometry();
     let r = cost.params().footprint_radius_m + g.resolution_m;
     let lo = g.center_of(changed.min);
-    let hi = g.center_of(terrain::CellIndex::new(changed.max.col.saturating_sub(1), changed.max.row.saturating_sub(1)));
+    let hi = g.center_of(terrain::CellIndex::new(
+        changed.max.col.saturating_sub(1),
+        changed.max.row.saturating_sub(1),
+    ));
     path.windows(2).any(|w| {
         let (min_x, max_x) = (w[0].x.min(w[1].x) - r, w[0].x.max(w[1].x) + r);
         let (min_y, max_y) = (w[0].y.min(w[1].y) - r, w[0].y.max(w[1].y) + r);
@@ -240,6 +273,9 @@ fn touches(path: &[Point2<f64>], changed: CellRect, cost: &TraversabilityCost) -
 }
 
 /// The traversability layer the planner reads.
-pub fn planning_cost(traversability: &Grid<f32>, footprint: FootprintParams) -> Option<TraversabilityCost> {
+pub fn planning_cost(
+    traversability: &Grid<f32>,
+    footprint: FootprintParams,
+) -> Option<TraversabilityCost> {
     TraversabilityCost::new(traversability, footprint).ok()
 }

@@ -31,9 +31,21 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let json = serde_json::to_string_pretty(report)?;
     std::fs::write(out.join("report.json"), json + "\n").context("writing report.json")?;
-    save(out, "elevation.png", elevation_figure("Elevation map after the mission (walker)", artifacts.elevation, artifacts))?;
+    save(
+        out,
+        "elevation.png",
+        elevation_figure(
+            "Elevation map after the mission (walker)",
+            artifacts.elevation,
+            artifacts,
+        ),
+    )?;
     if let Some(initial) = artifacts.elevation_at_start {
-        save(out, "elevation_at_start.png", elevation_figure("Elevation map when the walker started", initial, artifacts))?;
+        save(
+            out,
+            "elevation_at_start.png",
+            elevation_figure("Elevation map when the walker started", initial, artifacts),
+        )?;
     }
     save(out, "traversability.png", traversability_figure(artifacts))?;
     save(out, "drone_trajectory.png", drone_figure(artifacts))?;
@@ -43,7 +55,8 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
 fn save(out: &Path, name: &str, figure: Figure) -> anyhow::Result<()> {
     let path = out.join(name);
     let scale = px_per_m(figure.raster.as_ref());
-    pictures::save_png_with_scale(&figure, scale, &path).with_context(|| format!("writing {}", path.display()))
+    pictures::save_png_with_scale(&figure, scale, &path)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// 100 px/m for small maps, less for large ones so a picture stays near 1500 px.
@@ -56,7 +69,13 @@ fn px_per_m(raster: Option<&Raster>) -> f64 {
 
 fn raster(grid: &Grid<f32>) -> Raster<'_> {
     let g = grid.geometry();
-    Raster { cols: g.cols, rows: g.rows, resolution_m: g.resolution_m, origin_m: g.origin_m, values: grid.as_slice() }
+    Raster {
+        cols: g.cols,
+        rows: g.rows,
+        resolution_m: g.resolution_m,
+        origin_m: g.origin_m,
+        values: grid.as_slice(),
+    }
 }
 
 fn points(path: &[Point2<f64>]) -> Vec<[f64; 2]> {
@@ -64,17 +83,37 @@ fn points(path: &[Point2<f64>]) -> Vec<[f64; 2]> {
 }
 
 fn walked_line(a: &RunArtifacts) -> Polyline {
-    Polyline { points_m: points(a.recorder.walked()), colour: WALKED, width_px: 3, label: "walked path".into() }
+    Polyline {
+        points_m: points(a.recorder.walked()),
+        colour: WALKED,
+        width_px: 3,
+        label: "walked path".into(),
+    }
 }
 
 fn markers(a: &RunArtifacts) -> Vec<Marker> {
     let mut markers = vec![
-        Marker { at_m: [a.start.x, a.start.y], kind: MarkerKind::Start, colour: [255, 255, 255], label: "start".into() },
-        Marker { at_m: [a.recorder.goal().x, a.recorder.goal().y], kind: MarkerKind::Goal, colour: [255, 215, 0], label: "goal".into() },
+        Marker {
+            at_m: [a.start.x, a.start.y],
+            kind: MarkerKind::Start,
+            colour: [255, 255, 255],
+            label: "start".into(),
+        },
+        Marker {
+            at_m: [a.recorder.goal().x, a.recorder.goal().y],
+            kind: MarkerKind::Goal,
+            colour: [255, 215, 0],
+            label: "goal".into(),
+        },
     ];
     for (k, (min, max)) in a.recorder.obstacle_boxes().into_iter().enumerate() {
         let label = format!("{}: obstacle put down", (b'A' + k as u8) as char);
-        markers.push(Marker { at_m: [(min.x + max.x) / 2.0, (min.y + max.y) / 2.0], kind: MarkerKind::Event, colour: [255, 0, 255], label });
+        markers.push(Marker {
+            at_m: [(min.x + max.x) / 2.0, (min.y + max.y) / 2.0],
+            kind: MarkerKind::Event,
+            colour: [255, 0, 255],
+            label,
+        });
     }
     markers
 }
@@ -95,10 +134,20 @@ fn traversability_figure<'a>(a: &RunArtifacts<'a>) -> Figure<'a> {
     let plans = a.recorder.plans();
     let mut polylines = Vec::new();
     if let Some(first) = plans.first() {
-        polylines.push(Polyline { points_m: points(&first.path), colour: FIRST_PLAN, width_px: 2, label: format!("first plan ({:.0} s)", first.t_s) });
+        polylines.push(Polyline {
+            points_m: points(&first.path),
+            colour: FIRST_PLAN,
+            width_px: 2,
+            label: format!("first plan ({:.0} s)", first.t_s),
+        });
     }
     if let Some(last) = plans.last().filter(|_| plans.len() > 1) {
-        polylines.push(Polyline { points_m: points(&last.path), colour: LAST_PLAN, width_px: 2, label: format!("last plan ({:.0} s)", last.t_s) });
+        polylines.push(Polyline {
+            points_m: points(&last.path),
+            colour: LAST_PLAN,
+            width_px: 2,
+            label: format!("last plan ({:.0} s)", last.t_s),
+        });
     }
     polylines.push(walked_line(a));
     Figure {
@@ -119,7 +168,12 @@ fn drone_figure<'a>(a: &RunArtifacts<'a>) -> Figure<'a> {
         colormap: Colormap::Viridis,
         value_range: None,
         scale_label: "elevation [m]".into(),
-        polylines: vec![Polyline { points_m: a.drone_trajectory.clone(), colour: DRONE, width_px: 2, label: "drone trajectory".into() }],
+        polylines: vec![Polyline {
+            points_m: a.drone_trajectory.clone(),
+            colour: DRONE,
+            width_px: 2,
+            label: "drone trajectory".into(),
+        }],
         markers: markers(a),
     }
 }

@@ -25,7 +25,11 @@ impl PoseEstimate {
     pub fn odom_pose2(&self) -> Pose2 {
         let t = self.odom_from_body.translation.vector;
         let (_, _, yaw_rad) = self.odom_from_body.rotation.euler_angles();
-        Pose2 { x_m: t.x, y_m: t.y, yaw_rad }
+        Pose2 {
+            x_m: t.x,
+            y_m: t.y,
+            yaw_rad,
+        }
     }
 
     /// Planar `odom_from_map`, from the two body poses (gravity-aligned frames).
@@ -57,7 +61,11 @@ pub struct GroundTruthPose {
 impl PoseSource for GroundTruthPose {
     fn estimate(&self, body: &crate::body::SimulatedWalker, _now_s: f64) -> PoseEstimate {
         let pose = body.map_from_body();
-        PoseEstimate { map_from_body: pose, odom_from_body: pose, covariance: self.covariance }
+        PoseEstimate {
+            map_from_body: pose,
+            odom_from_body: pose,
+            covariance: self.covariance,
+        }
     }
 }
 

@@ -103,15 +103,45 @@ impl Recorder {
     }
 
     pub fn event(&mut self, t_s: f64, kind: &str, detail: Option<String>) {
-        tracing::info!(t_s = format!("{t_s:.1}"), kind, detail = detail.as_deref().unwrap_or(""), "event");
-        self.events.push(MissionEvent { t_s, kind: kind.to_string(), detail });
+        tracing::info!(
+            t_s = format!("{t_s:.1}"),
+            kind,
+            detail = detail.as_deref().unwrap_or(""),
+            "event"
+        );
+        self.events.push(MissionEvent {
+            t_s,
+            kind: kind.to_string(),
+            detail,
+        });
     }
 
     pub fn obstacle_event(&mut self, t_s: f64, change: WorldChange) {
         match change {
-            WorldChange::Added { id, min, max, top_m } => {
-                self.event(t_s, "obstacle_added", Some(format!("{id} at ({:.2}, {:.2})", (min.x + max.x) / 2.0, (min.y + max.y) / 2.0)));
-                self.obstacles.push(WatchedObstacle { id, min, max, top_m, seen_at_s: None, blocked_a_plan: false, avoided_at_s: None });
+            WorldChange::Added {
+                id,
+                min,
+                max,
+                top_m,
+            } => {
+                self.event(
+                    t_s,
+                    "obstacle_added",
+                    Some(format!(
+                        "{id} at ({:.2}, {:.2})",
+                        (min.x + max.x) / 2.0,
+                        (min.y + max.y) / 2.0
+                    )),
+                );
+                self.obstacles.push(WatchedObstacle {
+                    id,
+                    min,
+                    max,
+                    top_m,
+                    seen_at_s: None,
+                    blocked_a_plan: false,
+                    avoided_at_s: None,
+                });
             }
             WorldChange::Removed { id } => self.event(t_s, "obstacle_removed", Some(id)),
         }
@@ -145,7 +175,10 @@ impl Recorder {
         for o in self.obstacles.iter_mut().filter(|o| o.seen_at_s.is_none()) {
             let rect = geometry.rect_covering(o.min, o.max);
             let threshold = (o.top_m - 0.1) as f32;
-            if rect.iter().any(|c| map.height(c).is_some_and(|h| h >= threshold)) {
+            if rect
+                .iter()
+                .any(|c| map.height(c).is_some_and(|h| h >= threshold))
+            {
                 o.seen_at_s = Some(t_s);
                 seen.push(o.id.clone());
             }
@@ -160,9 +193,16 @@ impl Recorder {
         if !matches!(decision, PlanDecision::Adopted { .. }) {
             return;
         }
-        self.plans.push(PlanSnapshot { t_s, path: path.to_vec() });
+        self.plans.push(PlanSnapshot {
+            t_s,
+            path: path.to_vec(),
+        });
         let mut avoided = Vec::new();
-        for o in self.obstacles.iter_mut().filter(|o| o.avoided_at_s.is_none()) {
+        for o in self
+            .obstacles
+            .iter_mut()
+            .filter(|o| o.avoided_at_s.is_none())
+        {
             if crosses_box(path, o.min, o.max) {
                 o.blocked_a_plan = true;
             } else if o.blocked_a_plan && o.seen_at_s.is_some() {

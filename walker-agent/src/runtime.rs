@@ -47,9 +47,19 @@ pub async fn run(
     let started = Instant::now();
     let mut walker = Walker::new(config.walker, scenario)?;
     let mut batches = subscribe_batches(&session, &config.team, 4096).await?;
-    let mut follower = BatchFollower::new(session.clone(), config.team.clone(), None, config.fetch_timeout);
-    let keys = StreamKeys { team: config.team.clone(), robot: config.robot.clone(), stream: StreamKind::TerrainPatch };
-    let patches = ReliableSender::<TerrainPatch>::new(&session, keys, SenderOptions::default()).await?;
+    let mut follower = BatchFollower::new(
+        session.clone(),
+        config.team.clone(),
+        None,
+        config.fetch_timeout,
+    );
+    let keys = StreamKeys {
+        team: config.team.clone(),
+        robot: config.robot.clone(),
+        stream: StreamKind::TerrainPatch,
+    };
+    let patches =
+        ReliableSender::<TerrainPatch>::new(&session, keys, SenderOptions::default()).await?;
     let telemetry = TelemetryPublisher::<WalkerTelemetry>::new(
         &session,
         protocol::keys::robot_stream(&config.team, &config.robot, StreamKind::Telemetry),
@@ -58,7 +68,11 @@ pub async fn run(
     walker.start_clock_at(clock.now_secs());
     let (mut next_patch_s, mut next_telemetry_s, mut next_progress_s) = (0.0, 0.0, 0.0);
     let mut batches_fetched = 0u32;
-    info!(robot = config.robot.as_str(), mode = config.walker.mode.as_str(), "walker ready");
+    info!(
+        robot = config.robot.as_str(),
+        mode = config.walker.mode.as_str(),
+        "walker ready"
+    );
     while !matches!(walker.phase(), Phase::Finished(_)) {
         let target_s = clock.now_secs();
         for _ in 0..MAX_STEPS_PER_TURN {
@@ -84,7 +98,9 @@ pub async fn run(
             next_progress_s = now + 10.0;
             walker.log_progress();
         }
-        let pause = clock.wall_duration((walker.now_s() - clock.now_secs()).max(0.0)).min(Duration::from_millis(20));
+        let pause = clock
+            .wall_duration((walker.now_s() - clock.now_secs()).max(0.0))
+            .min(Duration::from_millis(20));
         tokio::select! {
             biased;
             _ = shutdown.changed() => break,
@@ -107,5 +123,10 @@ pub async fn run(
         patches.send(patch).await?;
     }
     patches.flush(Duration::from_secs(5)).await;
-    Ok(WalkerRun { wall_time_s: started.elapsed().as_secs_f64(), patches: patches.stats(), batches_fetched, walker })
+    Ok(WalkerRun {
+        wall_time_s: started.elapsed().as_secs_f64(),
+        patches: patches.stats(),
+        batches_fetched,
+        walker,
+    })
 }

@@ -16,15 +16,32 @@ pub struct GroundTruth {
 
 impl GroundTruth {
     pub fn of(world: &sim::World, geometry: GridGeometry, params: &TraversabilityParams) -> Self {
-        let layer = |heights| ElevationMap::from_heights(geometry, heights, 0.0).unwrap_or_else(|_| ElevationMap::new(geometry));
+        let layer = |heights| {
+            ElevationMap::from_heights(geometry, heights, 0.0)
+                .unwrap_or_else(|_| ElevationMap::new(geometry))
+        };
         let elevation = layer(cell_top_heights(world, &geometry));
-        let traversability = TraversabilityMap::compute(&layer(world.ground_truth_heights(&geometry)), params);
-        Self { elevation, traversability }
+        let traversability =
+            TraversabilityMap::compute(&layer(world.ground_truth_heights(&geometry)), params);
+        Self {
+            elevation,
+            traversability,
+        }
     }
 
     /// Shortest feasible path length for the footprint circle on ground truth.
-    pub fn optimal_length_m(&self, radius_m: f64, start: Point2<f64>, goal: Point2<f64>) -> Option<f64> {
-        navigation::shortest_feasible_length(&self.traversability.traversability, radius_m, start, goal)
+    pub fn optimal_length_m(
+        &self,
+        radius_m: f64,
+        start: Point2<f64>,
+        goal: Point2<f64>,
+    ) -> Option<f64> {
+        navigation::shortest_feasible_length(
+            &self.traversability.traversability,
+            radius_m,
+            start,
+            goal,
+        )
     }
 
     /// Coverage of the traversable ground truth and height error of the measured cells.
@@ -44,13 +61,16 @@ impl GroundTruth {
             }
         }
         MapSummary {
-            coverage: if traversable > 0 { covered as f64 / traversable as f64 } else { 0.0 },
+            coverage: if traversable > 0 {
+                covered as f64 / traversable as f64
+            } else {
+                0.0
+            },
             elevation_rmse_m: if n > 0 { (sq / n as f64).sqrt() } else { 0.0 },
             measured_cells: n,
         }
     }
 }
-
 
 /// The highest true surface within each cell (sampled on a 3 × 3 pattern), which is what
 /// a 2.5D cell holds: a cell that a wall crosses reads as the wall's top.

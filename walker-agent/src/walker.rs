@@ -13,8 +13,8 @@ use crate::body::{SimulatedWalker, StepOutcome};
 use crate::config::WalkerConfig;
 use crate::local_map::LocalTerrain;
 use crate::navigator::{Navigator, PlanDecision, planning_cost};
-use crate::pose::{PoseEstimate, PoseSource};
 use crate::output::RunArtifacts;
+use crate::pose::{PoseEstimate, PoseSource};
 use crate::recorder::Recorder;
 use crate::report::{MissionReport, WalkerSummary};
 use crate::scoring::GroundTruth;
@@ -66,7 +66,11 @@ impl Walker {
         let pose_source = crate::pose::ground_truth_source();
         let goal = Point2::from(scenario.walker.goal_xy_m);
         Ok(Self {
-            terrain: LocalTerrain::new(geometry, config.traversability, config.hidden_step_radius_m),
+            terrain: LocalTerrain::new(
+                geometry,
+                config.traversability,
+                config.hidden_step_radius_m,
+            ),
             navigator: Navigator::new(config.navigator, goal),
             follower: PathFollower::new(config.follower),
             recorder: Recorder::new(scenario, config.seed),
@@ -134,7 +138,10 @@ impl Walker {
         protocol::WalkerTelemetry {
             robot: robot.clone(),
             stamp_secs: self.now_s,
-            pose: protocol::convert::pose_with_covariance(&estimate.map_from_body, estimate.covariance),
+            pose: protocol::convert::pose_with_covariance(
+                &estimate.map_from_body,
+                estimate.covariance,
+            ),
             goal_reached: self.phase == Phase::Finished(Outcome::ReachedGoal),
         }
     }
@@ -158,14 +165,18 @@ impl Walker {
     pub fn on_terrain_batch(&mut self, batch: &TerrainBatch) {
         let geometry = *self.terrain.elevation().geometry();
         if protocol::convert::geometry(&batch.geometry) != geometry {
-            tracing::warn!(batch = batch.batch.0, "terrain batch on another grid; ignored");
+            tracing::warn!(
+                batch = batch.batch.0,
+                "terrain batch on another grid; ignored"
+            );
             return;
         }
         let cells = protocol::convert::cell_updates(&geometry, &batch.cells);
         self.terrain.apply_server_cells(&cells);
         self.batches_received += 1;
         self.map_complete |= batch.complete;
-        self.recorder.batch_applied(self.now_s, batch.batch.0, cells.len());
+        self.recorder
+            .batch_applied(self.now_s, batch.batch.0, cells.len());
     }
 
     /// Advances the walker by one control period.
@@ -216,7 +227,9 @@ impl Walker {
         }
         self.next_laser_s = self.now_s + self.config.laser_period_s;
         let map_from_laser: Isometry3<f64> = estimate.map_from_body * self.body.laser_mount();
-        let points = self.body.scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
+        let points = self
+            .body
+            .scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
         let scan = RangeScan {
             map_from_sensor: map_from_laser,
             points_in_sensor: &points,
@@ -233,7 +246,11 @@ impl Walker {
         let map_age_s = self.now_s - self.last_laser_s;
         if self.config.laser_enabled && map_age_s > self.config.max_map_age_s {
             if self.phase != Phase::StoppedStaleMap {
-                self.recorder.event(self.now_s, "stopped_stale_map", Some(format!("{map_age_s:.2} s")));
+                self.recorder.event(
+                    self.now_s,
+                    "stopped_stale_map",
+                    Some(format!("{map_age_s:.2} s")),
+                );
             }
             self.phase = Phase::StoppedStaleMap;
             return (VelocityCommand::default(), FollowStatus::NoPath);
@@ -241,25 +258,38 @@ impl Walker {
         self.phase = Phase::Walking;
         let robot = estimate.position_in_map();
         let changed = self.terrain.take_changed_rect();
-        let Some(cost) = planning_cost(self.terrain.planning_layer(), self.config.navigator.footprint)
-        else {
+        let Some(cost) = planning_cost(
+            self.terrain.planning_layer(),
+            self.config.navigator.footprint,
+        ) else {
             return (VelocityCommand::default(), FollowStatus::NoPath);
         };
         if self.navigator.is_due(self.now_s, changed, &cost) {
             let decision = self.navigator.plan(self.now_s, robot, &cost);
-            tracing::debug!(t_s = self.now_s, ?decision, x = robot.x, y = robot.y, "planning round");
-            self.recorder.planned(self.now_s, &decision, self.navigator.path_in_map());
+            tracing::debug!(
+                t_s = self.now_s,
+                ?decision,
+                x = robot.x,
+                y = robot.y,
+                "planning round"
+            );
+            self.recorder
+                .planned(self.now_s, &decision, self.navigator.path_in_map());
             match decision {
                 PlanDecision::Adopted { .. } => {
                     let odom_from_body = estimate.odom_pose2();
                     let path_in_odom = estimate.map_to_odom(self.navigator.path_in_map());
                     self.follower.set_path(path_in_odom, odom_from_body);
                 }
-                PlanDecision::NoPath(_) => self.follower.set_path(Vec::new(), estimate.odom_pose2()),
+                PlanDecision::NoPath(_) => {
+                    self.follower.set_path(Vec::new(), estimate.odom_pose2())
+                }
                 PlanDecision::Kept => {}
             }
         }
-        let update = self.follower.update(estimate.odom_pose2(), self.config.control_period_s);
+        let update = self
+            .follower
+            .update(estimate.odom_pose2(), self.config.control_period_s);
         if update.status == FollowStatus::GoalReached {
             return (VelocityCommand::default(), update.status);
         }
@@ -287,16 +317,24 @@ impl Walker {
 
     fn finish(&mut self, outcome: Outcome) {
         self.phase = Phase::Finished(outcome);
-        self.recorder.event(self.now_s, &format!("{outcome:?}").to_lowercase(), None);
+        self.recorder
+            .event(self.now_s, &format!("{outcome:?}").to_lowercase(), None);
     }
 
     /// Planar pose of the body in the odometry frame, for telemetry.
     pub fn telemetry_pose(&self) -> Pose2 {
-        self.pose_source.estimate(&self.body, self.now_s).odom_pose2()
+        self.pose_source
+            .estimate(&self.body, self.now_s)
+            .odom_pose2()
     }
 
     /// Grades the run against ground truth (the world as it is now, events included).
-    pub fn report(&self, scenario: &sim::Scenario, truth: &GroundTruth, wall_time_s: f64) -> MissionReport {
+    pub fn report(
+        &self,
+        scenario: &sim::Scenario,
+        truth: &GroundTruth,
+        wall_time_s: f64,
+    ) -> MissionReport {
         let r = &self.recorder;
         let outcome = match self.phase {
             Phase::Finished(o) => Some(o),
@@ -316,7 +354,10 @@ impl Walker {
             scenario: scenario.name.clone(),
             seed: self.config.seed,
             mode: self.config.mode.as_str().into(),
-            success: reached_goal && r.falls() == 0 && r.collisions() == 0 && outcome == Some(Outcome::ReachedGoal),
+            success: reached_goal
+                && r.falls() == 0
+                && r.collisions() == 0
+                && outcome == Some(Outcome::ReachedGoal),
             reached_goal,
             falls: r.falls(),
             collisions: r.collisions(),
@@ -340,7 +381,11 @@ impl Walker {
     }
 
     /// What the pictures need, borrowed from this walker and the ground truth.
-    pub fn artifacts<'a>(&'a self, truth: &'a GroundTruth, drone_trajectory: Vec<[f64; 2]>) -> RunArtifacts<'a> {
+    pub fn artifacts<'a>(
+        &'a self,
+        truth: &'a GroundTruth,
+        drone_trajectory: Vec<[f64; 2]>,
+    ) -> RunArtifacts<'a> {
         RunArtifacts {
             elevation: self.terrain.elevation().heights(),
             elevation_at_start: self.elevation_at_start.as_ref(),

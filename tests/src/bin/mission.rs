@@ -10,7 +10,10 @@ use tandem::{MissionError, MissionOptions};
 use walker_agent::{Mode, PlannerKind};
 
 #[derive(Debug, Parser)]
-#[command(version, about = "Run a Tandem mission: map-server, drone and walker over Zenoh on loopback")]
+#[command(
+    version,
+    about = "Run a Tandem mission: map-server, drone and walker over Zenoh on loopback"
+)]
 struct Args {
     /// Scenario name (`scaffold`, `rubble`) or path to a scenario file.
     #[arg(long, default_value = "scaffold")]
@@ -70,7 +73,11 @@ fn main() -> ExitCode {
                 report.collisions,
                 args.out.join("report.json").display()
             );
-            if report.success { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+            if report.success {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            }
         }
         Err(MissionError::Scenario(e)) => {
             eprintln!("error: {e}");
@@ -93,7 +100,10 @@ fn run_processes(opts: &MissionOptions) -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
-    let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
+    let bin_dir = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(PathBuf::from))
+        .unwrap_or_default();
     match tandem::run_as_processes(opts, &bin_dir) {
         Ok(status) => ExitCode::from(status.code().map_or(1, |c| c.clamp(0, 255) as u8)),
         Err(e) => {
