@@ -1,1 +1,235 @@
-fn main() {}
+//! `bench`: times the hot paths against a reference run in the same process and writes
+//! every figure by name as JSON (`--out bench.json`). Medians of repeated runs; numbers
+//! move with machine load, ratios much less.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+use navigation::{PlannerStatus, RrtStar, RrtStarConfig, Termination, TraversabilityCost};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use terrain::{ElevationMap, RangeNoiseModel, RangeScan, TraversabilityMap, TraversabilityParams};
+
+#[derive(Debug, Parser)]
+#[command(about = "Tandem hot-path benchmarks, written as JSON")]
+struct Args {
+    #[arg(long, default_value = "bench.json")]
+    out: PathBuf,
+    /// Skip the in-process mission (the slowest figure).
+    #[arg(long)]
+    no_mission: bool,
+}
+
+/// Median wall time of `runs` calls, seconds.
+fn median_s(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn fusion(figures: &mut BTreeMap<String, f64>, geometry: terrain::GridGeometry) {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let points: Vec<[f32; 3]> = (0..200_000)
+        .map(|_| {
+            [
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(2.5..3.5),
+            ]
+        })
+        .collect();
+    let pose = Isometry3::from_parts(
+        Translation3::new(4.5, 2.5, 3.5),
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+    );
+    let scan = RangeScan {
+        map_from_sensor: pose,
+        points_in_sensor: &points,
+        noise: RangeNoiseModel::stereo_depth(),
+        max_height_m: None,
+    };
+    let fast = median_s(9, || {
+        ElevationMap::new(geometry).fuse_scan(&scan);
+    });
+    let reference = median_s(3, || {
+        terrain::reference::fuse_scan_reference(&mut ElevationMap::new(geometry), &scan);
+    });
+    figures.insert("fusion_points_per_s".into(), points.len() as f64 / fast);
+    figures.insert(
+        "fusion_reference_points_per_s".into(),
+        points.len() as f64 / reference,
+    );
+    figures.insert("fusion_speedup_vs_reference".into(), reference / fast);
+}
+
+fn traversability(
+    figures: &mut BTreeMap<String, f64>,
+    elevation: &ElevationMap,
+) -> TraversabilityMap {
+    let params = TraversabilityParams::default();
+    let full = median_s(21, || {
+        TraversabilityMap::compute(elevation, &params);
+    });
+    let reference = median_s(3, || {
+        terrain::reference::traversability_reference(elevation, &params);
+    });
+    let mut map = TraversabilityMap::compute(elevation, &params);
+    let g = elevation.geometry();
+    let patch = g.rect_covering(Point2::new(4.0, 4.0), Point2::new(4.5, 4.5));
+    let incremental = median_s(101, || map.update(elevation, patch));
+    figures.insert("traversability_full_ms".into(), full * 1e3);
+    figures.insert("traversability_reference_ms".into(), reference * 1e3);
+    figures.insert(
+        "traversability_speedup_vs_reference".into(),
+        reference / full,
+    );
+    figures.insert(
+        "traversability_incremental_0_5m_patch_us".into(),
+        incremental * 1e6,
+    );
+    map
+}
+
+fn planning(
+    figures: &mut BTreeMap<String, f64>,
+    traversability: &TraversabilityMap,
+) -> anyhow::Result<()> {
+    let params = navigation::TraversabilityParams {
+        footprint_radius_m: 0.28,
+        ..Default::default()
+    };
+    let cost = TraversabilityCost::new(&traversability.traversability, params)?;
+    let (start, goal) = (Point2::new(1.0, 4.0), Point2::new(7.5, 0.8));
+    let t = Instant::now();
+    let optimum = navigation::grid_optimal_path(&cost, &cost, cost.geometry(), start, goal)
+        .context("grid optimum on scaffold")?;
+    figures.insert("grid_optimum_ms".into(), t.elapsed().as_secs_f64() * 1e3);
+    let (mut first, mut within) = (Vec::new(), Vec::new());
+    for seed in 1..=11 {
+        let planner = RrtStar::new(
+            &cost,
+            &cost,
+            cost.sampling_bounds(),
+            RrtStarConfig {
+                seed,
+                ..Default::default()
+            },
+        )?;
+        let t = Instant::now();
+        let plan = planner.plan(
+            start,
+            goal,
+            &Termination::iterations(200_000).or_first_solution(),
+        );
+        if plan.status == PlannerStatus::ExactSolution {
+            first.push(t.elapsed().as_secs_f64());
+        }
+        let t = Instant::now();
+        let plan = planner.plan(
+            start,
+            goal,
+            &Termination::iterations(200_000).or_cost_within(optimum.cost, 0.05),
+        );
+        if plan.status == PlannerStatus::ExactSolution && plan.cost.0 <= optimum.cost.0 * 1.05 {
+            within.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    figures.insert(
+        "rrt_star_first_solution_ms".into(),
+        median(&mut first) * 1e3,
+    );
+    figures.insert(
+        "rrt_star_within_5pct_of_grid_optimum_ms".into(),
+        median(&mut within) * 1e3,
+    );
+    Ok(())
+}
+
+fn ray_casting(
+    figures: &mut BTreeMap<String, f64>,
+    scenario: &sim::Scenario,
+) -> anyhow::Result<()> {
+    let world = sim::World::new(scenario)?;
+    let plan = scenario
+        .drone
+        .as_ref()
+        .context("scaffold has a flight plan")?;
+    let flight = sim::DroneFlight::new(plan, scenario.floor.height_m);
+    let camera = sim::DepthCamera::default();
+    let rays = f64::from(camera.config.camera.width_px / camera.config.pixel_stride)
+        * f64::from(camera.config.camera.height_px / camera.config.pixel_stride);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let pose = flight.camera_pose_at(10.0);
+    let frame = median_s(21, || {
+        camera.capture(&world, &pose, &mut rng);
+    });
+    let origin = pose.translation.vector.into();
+    let dirs: Vec<_> = (0..2000)
+        .map(|k| {
+            let a = k as f64 * 0.003;
+            nalgebra::Vector3::new(a.cos() * 0.5, a.sin() * 0.5, -1.0).normalize()
+        })
+        .collect();
+    let bvh = median_s(11, || {
+        for d in &dirs {
+            world.cast_ray(&origin, d, 20.0);
+        }
+    });
+    let brute = median_s(5, || {
+        for d in &dirs {
+            world.cast_ray_brute_force(&origin, d, 20.0);
+        }
+    });
+    figures.insert("depth_frame_rays_per_s".into(), rays / frame);
+    figures.insert("ray_cast_rays_per_s".into(), dirs.len() as f64 / bvh);
+    figures.insert("ray_cast_speedup_vs_brute_force".into(), brute / bvh);
+    Ok(())
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let scenario = sim::Scenario::builtin("scaffold", 1)?;
+    let world = sim::World::new(&scenario)?;
+    let geometry = scenario.map_geometry();
+    let elevation =
+        ElevationMap::from_heights(geometry, world.ground_truth_heights(&geometry), 1e-4)?;
+    let mut figures = BTreeMap::new();
+    fusion(&mut figures, geometry);
+    let traversability = traversability(&mut figures, &elevation);
+    planning(&mut figures, &traversability)?;
+    ray_casting(&mut figures, &scenario)?;
+    if !args.no_mission {
+        let opts = tandem::MissionOptions {
+            rate: 1000.0,
+            ..Default::default()
+        };
+        let report = tandem::run_in_process(&opts).await?;
+        figures.insert(
+            "mission_real_time_factor".into(),
+            report.sim_time_s / report.wall_time_s,
+        );
+        figures.insert(
+            "mission_success".into(),
+            f64::from(u8::from(report.success)),
+        );
+    }
+    let json = serde_json::to_string_pretty(&figures)?;
+    std::fs::write(&args.out, &json).with_context(|| format!("writing {}", args.out.display()))?;
+    println!("{json}");
+    Ok(())
+}
