@@ -505,7 +505,7 @@ mod tests {
         let p = TraversabilityParams::default();
         p.validate().unwrap();
         assert_eq!(p.plane_half_width_cells(RES), 2);
-        assert_eq!(p.step_half_width_cells(RES), 2);
+        assert_eq!(p.step_half_width_cells(RES), 1);
         let bad = TraversabilityParams {
             step_critical_m: 0.0,
             ..p
@@ -585,7 +585,8 @@ mod tests {
         let edge_x = 1.0; // on a cell border: columns < 25 are high
         let t =
             TraversabilityMap::compute(&map_from(g, |x, _| if x < edge_x { 0.5 } else { 0.0 }), &p);
-        let k = p.step_half_width_cells(RES);
+        // Closed wherever the step window or the plane-fit window reaches over the edge.
+        let k = p.step_half_width_cells(RES).max(p.plane_half_width_cells(RES));
         for c in g.bounds().iter() {
             let edge_col = 25_i64;
             let distance_cells = if i64::from(c.col) < edge_col {
