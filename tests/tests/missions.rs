@@ -72,7 +72,6 @@ scaffold!(scaffold_sequential_seed_5, 5, Mode::Sequential);
 macro_rules! rubble {
     ($name:ident, $seed:expr) => {
         #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-        #[ignore = "rubble missions do not succeed yet: the walker stalls at its start (issue 2 stays open)"]
         async fn $name() {
             assert_succeeded(&mission("rubble", $seed, Mode::Concurrent).await);
         }
