@@ -30,24 +30,12 @@ struct Args {
 fn main() -> ExitCode {
     link::cli::init_logging();
     let args = Args::parse();
-    let scenario = match sim::Scenario::resolve(&args.scenario, args.seed) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    match fly(args, &scenario) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    let scenario = sim::Scenario::resolve(&args.scenario, args.seed);
+    link::cli::exit_status(scenario, |scenario| fly(args, &scenario))
 }
 
 #[tokio::main]
-async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<()> {
+async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
     let config = drone_agent::DroneRunConfig {
         team: args.team.team_id()?,
         robot: protocol::RobotId::new(args.robot.clone())?,
@@ -63,5 +51,5 @@ async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<()> {
     let (_stop, shutdown) = tokio::sync::watch::channel(false);
     let summary = drone_agent::run(config, scenario, session, clock, shutdown).await?;
     println!("{}", serde_json::to_string(&summary)?);
-    Ok(())
+    Ok(summary.all_acknowledged)
 }

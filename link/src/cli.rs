@@ -66,3 +66,28 @@ pub fn init_logging() {
         .with_writer(std::io::stderr)
         .try_init();
 }
+
+/// The exit status every Tandem program uses: 0 when the run succeeded, 1 when it ran and
+/// failed (or broke), 2 when its input was bad (`input` failed: a bad scenario, say).
+/// Errors are printed once, here, with their causes.
+pub fn exit_status<I, E: std::fmt::Display, R: std::fmt::Display>(
+    input: Result<I, E>,
+    run: impl FnOnce(I) -> Result<bool, R>,
+) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    let input = match input {
+        Ok(input) => input,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(input) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

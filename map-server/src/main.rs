@@ -34,24 +34,12 @@ struct Args {
 fn main() -> ExitCode {
     link::cli::init_logging();
     let args = Args::parse();
-    let scenario = match sim::Scenario::resolve(&args.scenario, args.seed) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    match serve(args, &scenario) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    let scenario = sim::Scenario::resolve(&args.scenario, args.seed);
+    link::cli::exit_status(scenario, |scenario| serve(args, &scenario))
 }
 
 #[tokio::main]
-async fn serve(args: Args, scenario: &sim::Scenario) -> anyhow::Result<()> {
+async fn serve(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
     let config = map_server::ServerConfig {
         team: args.team.team_id()?,
         geometry: scenario.map_geometry(),
@@ -69,5 +57,5 @@ async fn serve(args: Args, scenario: &sim::Scenario) -> anyhow::Result<()> {
     });
     let summary = map_server::run(config, session, clock, shutdown).await?;
     println!("{}", serde_json::to_string(&summary)?);
-    Ok(())
+    Ok(true)
 }

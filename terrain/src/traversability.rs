@@ -586,7 +586,9 @@ mod tests {
         let t =
             TraversabilityMap::compute(&map_from(g, |x, _| if x < edge_x { 0.5 } else { 0.0 }), &p);
         // Closed wherever the step window or the plane-fit window reaches over the edge.
-        let k = p.step_half_width_cells(RES).max(p.plane_half_width_cells(RES));
+        let k = p
+            .step_half_width_cells(RES)
+            .max(p.plane_half_width_cells(RES));
         for c in g.bounds().iter() {
             let edge_col = 25_i64;
             let distance_cells = if i64::from(c.col) < edge_col {

@@ -35,8 +35,6 @@ pub struct WalkerConfig {
     pub laser_enabled: bool,
     /// The walker stands still when its newest terrain is older than this.
     pub max_map_age_s: f64,
-    /// The follower stops within this distance of the goal (its own estimate).
-    pub goal_tolerance_m: f64,
     /// A run succeeds when the true position ends within this distance of the goal.
     pub success_radius_m: f64,
     /// Walking time after which the mission counts as failed.
@@ -58,7 +56,6 @@ impl Default for WalkerConfig {
             laser_period_s: 0.1,
             laser_enabled: true,
             max_map_age_s: 0.5,
-            goal_tolerance_m: 0.15,
             success_radius_m: 0.3,
             time_limit_s: 400.0,
             patch_period_s: 0.5,

@@ -46,21 +46,8 @@ enum OnOff {
 fn main() -> ExitCode {
     link::cli::init_logging();
     let args = Args::parse();
-    let scenario = match sim::Scenario::resolve(&args.scenario, args.seed) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    match walk(args, &scenario) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::FAILURE,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    let scenario = sim::Scenario::resolve(&args.scenario, args.seed);
+    link::cli::exit_status(scenario, |scenario| walk(args, &scenario))
 }
 
 #[tokio::main]
