@@ -12,7 +12,7 @@ mkdir -p "$rootfs/usr/local/bin" "$rootfs/data" "$rootfs/out" "$rootfs/tmp"
 for bin in map-server drone-agent walker-agent; do
   cp "$target/$bin" "$rootfs/usr/local/bin/"
   # Every library the binary links, at the same path, plus the dynamic loader.
-  ldd "$target/$bin" | awk '/=>/ {print $3} /^\s*\/.*ld-linux/ {print $1}' | while read -r lib; do
+  ldd "$target/$bin" | awk '/=>/ {print $3} /^[[:space:]]*\/.*ld-linux/ {print $1}' | while read -r lib; do
     [ -n "$lib" ] && [ -e "$lib" ] && cp --parents -L -n "$lib" "$rootfs/"
   done
 done

@@ -1,7 +1,7 @@
 # A Tandem team on one host: map-server hub, one drone, one walker, on a network that
 # stands in for the WLAN. TANDEM_EPOCH (UNIX seconds) gives all three one simulated time;
 # docker/run-team.sh sets it. Faults: docker/faults.sh.
-name: tandem
+version: "3.7"
 x-common: &common
   image: ${TANDEM_IMAGE:-tandem:local}
   networks: [wlan]

@@ -8,7 +8,8 @@
 # The kernel here has no netem; loss uses nftables' `numgen random`.
 set -euo pipefail
 project="$1" action="$2" service="$3"
-cid="$(docker compose -p "$project" ps -q "$service")"
+if docker compose version >/dev/null 2>&1; then compose=(docker compose); else compose=(docker-compose); fi
+cid="$("${compose[@]}" -p "$project" ps -q "$service")"
 pid="$(docker inspect -f '{{.State.Pid}}' "$cid")"
 in_ns() { nsenter --net="/proc/$pid/ns/net" "$@"; }
 case "$action" in

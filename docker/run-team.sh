@@ -7,7 +7,9 @@ here="$(cd "$(dirname "$0")" && pwd)"
 export TANDEM_OUT="$(mkdir -p "${1:-$here/out}" && cd "${1:-$here/out}" && pwd)"
 # Start simulated time a few seconds ahead so every container is up at t = 0.
 export TANDEM_EPOCH="$(( $(date +%s) + 5 ))"
-compose=(docker compose -f "$here/compose.yaml" -p "tandem-$$")
+# The Compose plugin where installed, else the standalone docker-compose (Debian's).
+if docker compose version >/dev/null 2>&1; then compose=(docker compose); else compose=(docker-compose); fi
+compose+=(-f "$here/compose.yaml" -p "tandem-$$")
 trap '"${compose[@]}" down -v --remove-orphans >/dev/null 2>&1 || true' EXIT
 "${compose[@]}" up -d
 status="$(docker wait "$("${compose[@]}" ps -q walker)")"
