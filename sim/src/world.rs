@@ -7,7 +7,7 @@
 //! [`World::advance_to`] only switches parts on or off and rebuilds the BVH.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use parry3d_f64::bounding_volume::Aabb;
+use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
 use parry3d_f64::query::Ray;
 use parry3d_f64::shape::{
     CompositeShapeRef, Compound, ConvexPolyhedron, Cuboid, Cylinder, Shape, SharedShape,
@@ -484,4 +484,15 @@ pub(crate) fn rough_patch_columns(
         }
     }
     columns
+}
+
+/// Axis-aligned bounds `(min, max)` of a solid in the map frame, merged from its parts;
+/// `None` when its geometry is degenerate. What a scorer needs to watch a solid.
+pub fn solid_bounds(solid: &Solid) -> Option<(Point3<f64>, Point3<f64>)> {
+    solid_parts(solid)
+        .ok()?
+        .iter()
+        .map(|(iso, shape)| shape.compute_aabb(iso))
+        .reduce(|a, b| a.merged(&b))
+        .map(|aabb| (aabb.mins, aabb.maxs))
 }

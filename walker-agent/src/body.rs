@@ -4,7 +4,7 @@
 
 use nalgebra::{Isometry3, Point2};
 use rand_chacha::ChaCha8Rng;
-use sim::scenario::{EventAction, Rect, Solid, SolidShape, TimedEvent};
+use sim::scenario::{EventAction, Solid, TimedEvent};
 use sim::{RotatingLaser, Scenario, TruthCriteria, TruthMap, WalkingBase, World};
 
 use crate::config::WalkerConfig;
@@ -142,67 +142,8 @@ fn describe(event: &TimedEvent) -> WorldChange {
 
 /// Axis-aligned footprint and top height of a solid.
 fn footprint(solid: &Solid) -> (Point2<f64>, Point2<f64>, f64) {
-    let rect = |r: &Rect| {
-        (
-            Point2::new(r.x_m[0], r.y_m[0]),
-            Point2::new(r.x_m[1], r.y_m[1]),
-        )
-    };
-    match &solid.shape {
-        SolidShape::Box {
-            center_xy_m,
-            base_z_m,
-            size_m,
-            yaw_rad,
-        } => {
-            let (s, c) = yaw_rad.sin_cos();
-            let hx = 0.5 * (size_m[0] * c.abs() + size_m[1] * s.abs());
-            let hy = 0.5 * (size_m[0] * s.abs() + size_m[1] * c.abs());
-            let [x, y] = *center_xy_m;
-            (
-                Point2::new(x - hx, y - hy),
-                Point2::new(x + hx, y + hy),
-                base_z_m + size_m[2],
-            )
-        }
-        SolidShape::Ramp {
-            footprint,
-            high_z_m,
-            ..
-        } => {
-            let (a, b) = rect(footprint);
-            (a, b, *high_z_m)
-        }
-        SolidShape::Stairs {
-            footprint,
-            base_z_m,
-            height_m,
-            ..
-        } => {
-            let (a, b) = rect(footprint);
-            (a, b, base_z_m + height_m)
-        }
-        SolidShape::Cylinder {
-            center_xy_m,
-            base_z_m,
-            radius_m,
-            height_m,
-        } => {
-            let [x, y] = *center_xy_m;
-            (
-                Point2::new(x - radius_m, y - radius_m),
-                Point2::new(x + radius_m, y + radius_m),
-                base_z_m + height_m,
-            )
-        }
-        SolidShape::RoughPatch {
-            footprint,
-            base_z_m,
-            amplitude_m,
-            ..
-        } => {
-            let (a, b) = rect(footprint);
-            (a, b, base_z_m + amplitude_m)
-        }
+    match sim::world::solid_bounds(solid) {
+        Some((min, max)) => (Point2::new(min.x, min.y), Point2::new(max.x, max.y), max.z),
+        None => (Point2::origin(), Point2::origin(), f64::NEG_INFINITY),
     }
 }
