@@ -7,6 +7,13 @@ use protocol::TeamId;
 
 use crate::{Clock, LinkConfig, LinkError, Mode};
 
+/// A switch flag's value (`--walker-laser off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnOff {
+    On,
+    Off,
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct TeamArgs {
     /// Zenoh endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (repeatable).

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use link::cli::TeamArgs;
+use link::cli::{OnOff, TeamArgs};
 use walker_agent::{Mode, PlannerKind, WalkerConfig};
 
 #[derive(Debug, Parser)]
@@ -35,12 +35,6 @@ struct Args {
     walker_laser: OnOff,
     #[arg(long, value_enum, default_value_t = PlannerKind::RrtStar)]
     planner: PlannerKind,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum OnOff {
-    On,
-    Off,
 }
 
 fn main() -> ExitCode {

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use link::cli::OnOff;
 use tandem::{MissionError, MissionOptions};
 use walker_agent::{Mode, PlannerKind};
 
@@ -37,12 +38,6 @@ struct Args {
     /// Run the three components as separate processes instead of tasks of this one.
     #[arg(long)]
     processes: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum OnOff {
-    On,
-    Off,
 }
 
 fn main() -> ExitCode {
