@@ -14,12 +14,23 @@ pid="$(docker inspect -f '{{.State.Pid}}' "$cid")"
 in_ns() { nsenter --net="/proc/$pid/ns/net" "$@"; }
 case "$action" in
   drop)
-    in_ns nft add table inet tandem_fault
-    in_ns nft "add chain inet tandem_fault input { type filter hook input priority 0; }"
-    in_ns nft "add chain inet tandem_fault output { type filter hook output priority 0; }"
-    in_ns nft add rule inet tandem_fault input numgen random mod 100 lt "$4" drop
-    in_ns nft add rule inet tandem_fault output numgen random mod 100 lt "$4" drop ;;
-  heal) in_ns nft delete table inet tandem_fault ;;
+    # "table; delete table" first, so a second `drop` replaces the rule instead of failing.
+    in_ns nft -f - <<EOF
+table inet tandem_fault
+delete table inet tandem_fault
+table inet tandem_fault {
+  chain input {
+    type filter hook input priority 0; policy accept;
+    iifname "eth0" numgen random mod 100 < $4 counter drop
+  }
+  chain output {
+    type filter hook output priority 0; policy accept;
+    oifname "eth0" numgen random mod 100 < $4 counter drop
+  }
+}
+EOF
+    ;;
+  heal) printf 'table inet tandem_fault\ndelete table inet tandem_fault\n' | in_ns nft -f - ;;
   partition)
     network="$(docker inspect -f '{{range $k, $v := .NetworkSettings.Networks}}{{$k}} {{end}}' "$cid" | awk '{print $1}')"
     docker network disconnect "$network" "$cid"

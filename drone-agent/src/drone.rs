@@ -1,25 +1,18 @@
-//! The drone's onboard loop in simulated time: fly the plan, take a depth frame at 5 Hz,
-//! package it with the pose it was taken at. No networking here.
+//! The drone's onboard loop in simulated time: fly the plan, and at 5 Hz take a camera
+//! frame: semi-dense depth, tracked keypoints, and the drifting visual-inertial odometry
+//! pose it was taken at; every so often the frame becomes a keyframe. No networking here.
+//!
+//! The drone's map frame is its odometry frame, which starts at its true take-off pose
+//! (the scenario's world frame is defined by that take-off). Nothing after take-off sees
+//! ground truth: poses come from the odometry, keypoints from the simulated front end.
 
 use nalgebra::Isometry3;
-use protocol::{DepthBatch, RobotId, Seq};
+use protocol::{DepthAnchor, DepthBatch, Keyframe, ObservationWire, RobotId, Seq};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use terrain::{QuadraticSigma, RangeNoiseModel};
 
-/// The drone's pose estimate: ground truth with a fixed covariance until the visual-inertial
-/// odometry lands behind this same function.
-fn estimated_map_from_camera(flight: &sim::DroneFlight, t_s: f64) -> (Isometry3<f64>, [f64; 36]) {
-    let mut covariance = [0.0; 36];
-    for i in 0..6 {
-        covariance[i * 7] = if i < 3 {
-            1e-4
-        } else {
-            0.5f64.to_radians().powi(2)
-        };
-    }
-    (flight.camera_pose_at(t_s), covariance)
-}
+use crate::keyframes::{KeyframePolicy, KeyframeSelector};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DroneError {
@@ -33,6 +26,8 @@ pub enum DroneError {
 pub struct DroneConfig {
     pub seed: u64,
     pub frame_period_s: f64,
+    pub keyframes: KeyframePolicy,
+    pub poses: link::cli::PoseSource,
 }
 
 impl Default for DroneConfig {
@@ -40,17 +35,47 @@ impl Default for DroneConfig {
         Self {
             seed: 1,
             frame_period_s: 0.2,
+            keyframes: KeyframePolicy::default(),
+            poses: link::cli::PoseSource::GroundTruth,
         }
     }
 }
 
-pub struct Drone {
-    robot: RobotId,
+/// What one camera frame produced for the map-server.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameOutput {
+    pub depth: DepthBatch,
+    pub keyframe: Option<Keyframe>,
+}
+
+/// A keyframe's true camera pose, kept for scoring the map (ATE) and never sent.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct KeyframeTruth {
+    pub index: u64,
+    pub world_from_camera_xyz_m: [f64; 3],
+    pub odom_from_camera_xyz_m: [f64; 3],
+}
+
+/// The drone's simulated sensors over the ground truth.
+struct Sensors {
     world: sim::World,
     flight: sim::DroneFlight,
-    camera: sim::DepthCamera,
+    depth: sim::DepthCamera,
+    vision: sim::vision_sensor::VisionSensor,
+    landmarks: sim::landmarks::LandmarkField,
+    tracker: sim::vision_sensor::FeatureTracker,
+    odometry: sim::vio::VisualInertialOdometry,
+}
+
+pub struct Drone {
+    robot: RobotId,
+    sensors: Sensors,
     rng: ChaCha8Rng,
     config: DroneConfig,
+    selector: KeyframeSelector,
+    /// Index and `odom_from_camera` of the newest keyframe.
+    last_keyframe: Option<(u64, Isometry3<f64>)>,
+    keyframe_truth: Vec<KeyframeTruth>,
     next_frame_s: f64,
     frames: u64,
 }
@@ -63,20 +88,32 @@ impl Drone {
         config: DroneConfig,
     ) -> Result<Self, DroneError> {
         let plan = scenario.drone.as_ref().ok_or(DroneError::NoFlightPlan)?;
+        let world = sim::World::new(scenario)?;
+        let seed = config.seed;
+        let sensors = Sensors {
+            landmarks: sim::landmarks::LandmarkField::generate(&world, scenario, seed),
+            flight: sim::DroneFlight::new(plan, scenario.floor.height_m),
+            depth: sim::DepthCamera::default(),
+            vision: sim::vision_sensor::VisionSensor::default(),
+            tracker: sim::vision_sensor::FeatureTracker::new(Default::default(), seed ^ 0x7ac),
+            odometry: sim::vio::VisualInertialOdometry::new(Default::default(), seed ^ 0x0d0),
+            world,
+        };
         Ok(Self {
             robot,
-            world: sim::World::new(scenario)?,
-            flight: sim::DroneFlight::new(plan, scenario.floor.height_m),
-            camera: sim::DepthCamera::default(),
-            rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0xd20e),
+            sensors,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0xd20e),
+            selector: KeyframeSelector::new(config.keyframes),
             config,
+            last_keyframe: None,
+            keyframe_truth: Vec::new(),
             next_frame_s: 0.0,
             frames: 0,
         })
     }
 
     pub fn flight_duration_s(&self) -> f64 {
-        self.flight.duration_s()
+        self.sensors.flight.duration_s()
     }
 
     pub fn frame_period_s(&self) -> f64 {
@@ -87,35 +124,102 @@ impl Drone {
         self.frames
     }
 
-    /// The depth frame due at or before `now_s`, if any (one per call, in order).
-    pub fn next_frame(&mut self, now_s: f64) -> Option<DepthBatch> {
-        if self.next_frame_s > now_s || self.next_frame_s > self.flight.duration_s() {
+    pub fn keyframes_taken(&self) -> u64 {
+        self.keyframe_truth.len() as u64
+    }
+
+    /// True and estimated keyframe positions, for scoring only.
+    pub fn keyframe_truth(&self) -> &[KeyframeTruth] {
+        &self.keyframe_truth
+    }
+
+    /// The frame due at or before `now_s`, if any (one per call, in order).
+    pub fn next_frame(&mut self, now_s: f64) -> Option<FrameOutput> {
+        let s = &mut self.sensors;
+        if self.next_frame_s > now_s || self.next_frame_s > s.flight.duration_s() {
             return None;
         }
         let t_s = self.next_frame_s;
         self.next_frame_s += self.config.frame_period_s;
-        let map_from_camera_true = self.flight.camera_pose_at(t_s);
-        let frame = self
-            .camera
-            .capture(&self.world, &map_from_camera_true, &mut self.rng);
-        let (map_from_camera, covariance) = estimated_map_from_camera(&self.flight, t_s);
         self.frames += 1;
-        Some(DepthBatch {
+        let world_from_body = s.flight.pose_at(t_s);
+        let body_from_camera = s.flight.body_from_camera();
+        let world_from_camera = world_from_body * body_from_camera;
+        let estimate = s.odometry.update(t_s, &world_from_body);
+        let estimated = self.config.poses == link::cli::PoseSource::Estimated;
+        let (odom_from_body, covariance) = if estimated {
+            (estimate.odom_from_body, estimate.covariance)
+        } else {
+            (world_from_body, ground_truth_covariance())
+        };
+        let odom_from_camera = odom_from_body * body_from_camera;
+        let covariance = protocol::convert::covariance_to_wire(&covariance);
+        let observations =
+            s.vision
+                .observe(&world_from_camera, &s.landmarks, &s.world, &mut self.rng);
+        let tracked = s.tracker.track(&observations);
+        let keyframe = self.selector.offer(&odom_from_camera).then(|| {
+            let index = self.keyframe_truth.len() as u64;
+            self.last_keyframe = Some((index, odom_from_camera));
+            self.keyframe_truth.push(KeyframeTruth {
+                index,
+                world_from_camera_xyz_m: world_from_camera.translation.vector.into(),
+                odom_from_camera_xyz_m: odom_from_camera.translation.vector.into(),
+            });
+            Keyframe {
+                robot: self.robot.clone(),
+                seq: Seq(0),
+                index,
+                stamp_secs: t_s,
+                odom_from_camera: protocol::convert::pose_with_covariance(
+                    &odom_from_camera,
+                    covariance,
+                ),
+                camera: protocol::convert::camera_to_wire(&s.vision.camera),
+                observations: tracked
+                    .iter()
+                    .map(|o| ObservationWire {
+                        pixel: [o.pixel.x as f32, o.pixel.y as f32],
+                        descriptor: o.descriptor.0,
+                        track: o.track_id,
+                    })
+                    .collect(),
+                final_keyframe: false,
+            }
+        });
+        let frame = s.depth.capture(&s.world, &world_from_camera, &mut self.rng);
+        // True poses need no re-anchoring: the depth stays where it was measured.
+        let anchor =
+            self.last_keyframe
+                .filter(|_| estimated)
+                .map(|(keyframe, odom_from_keyframe)| {
+                    let (translation_m, rotation) = protocol::convert::rigid_to_wire(
+                        &(odom_from_keyframe.inverse() * odom_from_camera),
+                    );
+                    DepthAnchor {
+                        keyframe,
+                        translation_m,
+                        rotation,
+                    }
+                });
+        let depth = DepthBatch {
             robot: self.robot.clone(),
             seq: Seq(0),
             stamp_secs: t_s,
-            map_from_sensor: protocol::convert::pose_with_covariance(&map_from_camera, covariance),
+            map_from_sensor: protocol::convert::pose_with_covariance(&odom_from_camera, covariance),
             noise: protocol::convert::noise_params(&self.noise_model()),
             max_height_m: None,
             points_in_sensor: frame.points_in_camera,
             flight_complete: false,
-        })
+            anchor,
+        };
+        Some(FrameOutput { depth, keyframe })
     }
 
     /// The noise model of this drone's depth sensor, as the map-server must weigh it:
     /// along the ray the camera's own model, laterally one pixel's footprint.
     pub fn noise_model(&self) -> RangeNoiseModel {
-        let config = &self.camera.config;
+        let config = &self.sensors.depth.config;
         RangeNoiseModel {
             along_ray: QuadraticSigma {
                 c0_m: config.noise.sigma0_m as f32,
@@ -130,12 +234,12 @@ impl Drone {
         }
     }
 
-    /// The marker that ends the flight's stream: no points, `flight_complete` set.
+    /// The marker that ends the flight's depth stream: no points, `flight_complete` set.
     pub fn completion_marker(&self) -> DepthBatch {
         DepthBatch {
             robot: self.robot.clone(),
             seq: Seq(0),
-            stamp_secs: self.flight.duration_s(),
+            stamp_secs: self.sensors.flight.duration_s(),
             map_from_sensor: protocol::convert::pose_with_covariance(
                 &Isometry3::identity(),
                 [0.0; 36],
@@ -144,11 +248,35 @@ impl Drone {
             max_height_m: None,
             points_in_sensor: Vec::new(),
             flight_complete: true,
+            anchor: None,
+        }
+    }
+
+    /// The marker that ends the keyframe stream: the last keyframe's pose, no keypoints.
+    pub fn final_keyframe(&self) -> Keyframe {
+        let pose = self
+            .last_keyframe
+            .map_or_else(Isometry3::identity, |(_, p)| p);
+        Keyframe {
+            robot: self.robot.clone(),
+            seq: Seq(0),
+            index: self.keyframe_truth.len() as u64,
+            stamp_secs: self.sensors.flight.duration_s(),
+            odom_from_camera: protocol::convert::pose_with_covariance(&pose, [0.0; 36]),
+            camera: protocol::convert::camera_to_wire(&self.sensors.vision.camera),
+            observations: Vec::new(),
+            final_keyframe: true,
         }
     }
 
     /// True once every frame of the flight has been taken.
     pub fn flight_done(&self) -> bool {
-        self.next_frame_s > self.flight.duration_s()
+        self.next_frame_s > self.sensors.flight.duration_s()
     }
+}
+
+/// 1 cm and 0.1° standard deviations: what a ground-truth pose claims.
+fn ground_truth_covariance() -> nalgebra::Matrix6<f64> {
+    let d = [1e-4, 1e-4, 1e-4, 3e-6, 3e-6, 3e-6];
+    nalgebra::Matrix6::from_diagonal(&nalgebra::Vector6::from_row_slice(&d))
 }

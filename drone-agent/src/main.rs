@@ -25,6 +25,9 @@ struct Args {
     /// Bulk send budget in bytes per second (unlimited when absent).
     #[arg(long)]
     pace_bytes_per_s: Option<f64>,
+    /// The drone's pose: its drifting visual-inertial odometry, or the simulator's truth.
+    #[arg(long, value_enum, default_value_t = link::cli::PoseSource::GroundTruth)]
+    poses: link::cli::PoseSource,
 }
 
 fn main() -> ExitCode {
@@ -41,6 +44,7 @@ async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
         robot: protocol::RobotId::new(args.robot.clone())?,
         drone: drone_agent::DroneConfig {
             seed: args.seed,
+            poses: args.poses,
             ..Default::default()
         },
         pace_bytes_per_sec: args.pace_bytes_per_s,

@@ -5,12 +5,12 @@
 use std::time::Duration;
 
 use link::{Clock, ReliableSender, SenderOptions, StreamKeys};
-use protocol::{DepthBatch, RobotId, StreamKind, TeamId};
+use protocol::{DepthBatch, Keyframe, RobotId, StreamKind, TeamId};
 use tokio::sync::watch;
 use tracing::{info, warn};
 use zenoh::Session;
 
-use crate::drone::{Drone, DroneConfig};
+use crate::drone::{Drone, DroneConfig, KeyframeTruth};
 
 #[derive(Debug, Clone)]
 pub struct DroneRunConfig {
@@ -32,6 +32,12 @@ pub struct DroneSummary {
     pub resends: u64,
     pub all_acknowledged: bool,
     pub flight_duration_s: f64,
+    pub keyframes: u64,
+    pub keyframe_messages: u64,
+    pub keyframe_bytes: u64,
+    pub keyframe_resends: u64,
+    /// True and odometry keyframe positions: scoring data for the harness, never sent.
+    pub keyframe_truth: Vec<KeyframeTruth>,
 }
 
 pub async fn run(
@@ -42,16 +48,20 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
 ) -> anyhow::Result<DroneSummary> {
     let mut drone = Drone::new(config.robot.clone(), scenario, config.drone)?;
-    let keys = StreamKeys {
+    let keys = |stream| StreamKeys {
         team: config.team.clone(),
         robot: config.robot.clone(),
-        stream: StreamKind::Depth,
+        stream,
     };
     let options = SenderOptions {
         pace_bytes_per_sec: config.pace_bytes_per_sec,
         ..SenderOptions::default()
     };
-    let sender = ReliableSender::<DepthBatch>::new(&session, keys, options).await?;
+    let sender =
+        ReliableSender::<DepthBatch>::new(&session, keys(StreamKind::Depth), options.clone())
+            .await?;
+    let keyframes =
+        ReliableSender::<Keyframe>::new(&session, keys(StreamKind::Keyframes), options).await?;
     info!(
         robot = config.robot.as_str(),
         duration_s = drone.flight_duration_s(),
@@ -61,7 +71,10 @@ pub async fn run(
     while !drone.flight_done() {
         let now = clock.now_secs();
         while let Some(frame) = drone.next_frame(now) {
-            sender.send(frame).await?;
+            if let Some(keyframe) = frame.keyframe {
+                keyframes.send(keyframe).await?;
+            }
+            sender.send(frame.depth).await?;
         }
         if now >= progress_at {
             progress_at = now + 10.0;
@@ -78,6 +91,7 @@ pub async fn run(
         }
     }
     if drone.flight_done() {
+        keyframes.send(drone.final_keyframe()).await?;
         sender.send(drone.completion_marker()).await?;
         info!(
             frames = drone.frames_taken(),
@@ -85,8 +99,11 @@ pub async fn run(
         );
     }
     let all_acknowledged = tokio::select! {
-        acked = sender.flush(config.flush_timeout) => acked,
-        _ = shutdown.changed() => sender.unacked_count() == 0,
+        acked = async {
+            let depth = sender.flush(config.flush_timeout).await;
+            keyframes.flush(config.flush_timeout).await && depth
+        } => acked,
+        _ = shutdown.changed() => sender.unacked_count() + keyframes.unacked_count() == 0,
     };
     if !all_acknowledged {
         warn!(
@@ -95,7 +112,13 @@ pub async fn run(
         );
     }
     let stats = sender.stats();
+    let keyframe_stats = keyframes.stats();
     Ok(DroneSummary {
+        keyframes: drone.keyframes_taken(),
+        keyframe_messages: keyframe_stats.messages,
+        keyframe_bytes: keyframe_stats.bytes,
+        keyframe_resends: keyframe_stats.resends,
+        keyframe_truth: drone.keyframe_truth().to_vec(),
         frames: drone.frames_taken(),
         messages: stats.messages,
         bytes: stats.bytes,

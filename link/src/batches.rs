@@ -1,7 +1,7 @@
 //! Map batches: publishing, re-fetching by id, and catching up on the walker.
 //!
-//! The server publishes each [`TerrainBatch`] as chunks on
-//! `tandem/<team>/server/terrain_batch` (`Block`, `DataLow`) followed by a small express
+//! The server publishes each [`MapBatch`] as chunks on
+//! `tandem/<team>/server/map_batch` (`Block`, `DataLow`) followed by a small express
 //! [`BatchAnnounce`] on `tandem/<team>/server/batch_announce`, which it repeats
 //! periodically. Batches are not acknowledged: a walker that misses one (late start,
 //! partition, dropped chunk) notices a gap in the `base` chain or a newer announced id
@@ -12,8 +12,8 @@ use crate::LinkError;
 use crate::reliable::lock;
 use protocol::keys::{self, BatchQuery};
 use protocol::{
-    BatchAnnounce, BatchId, Chunk, ChunkOutcome, Reassembler, ReassemblerLimits, Seq, StreamKind,
-    TeamId, TerrainBatch, decode, encode, split,
+    BatchAnnounce, BatchId, Chunk, ChunkOutcome, MapBatch, Reassembler, ReassemblerLimits, Seq,
+    StreamKind, TeamId, decode, encode, split,
 };
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, RwLock};
@@ -43,7 +43,7 @@ pub type StoreError = Box<dyn std::error::Error + Send + Sync>;
 /// Where the server keeps published batches.
 pub trait BatchStore: Send + Sync + 'static {
     /// The batch with `id`, `None` if there is none.
-    fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, StoreError>;
+    fn batch(&self, id: BatchId) -> Result<Option<MapBatch>, StoreError>;
     /// The newest batch id, `None` before the first batch.
     fn latest(&self) -> Result<Option<BatchId>, StoreError>;
 }
@@ -51,11 +51,11 @@ pub trait BatchStore: Send + Sync + 'static {
 /// An in-memory [`BatchStore`] (for tests and for servers that persist elsewhere).
 #[derive(Default)]
 pub struct MemoryBatchStore {
-    batches: RwLock<BTreeMap<BatchId, TerrainBatch>>,
+    batches: RwLock<BTreeMap<BatchId, MapBatch>>,
 }
 
 impl MemoryBatchStore {
-    pub fn insert(&self, batch: TerrainBatch) {
+    pub fn insert(&self, batch: MapBatch) {
         self.batches
             .write()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -64,7 +64,7 @@ impl MemoryBatchStore {
 }
 
 impl BatchStore for MemoryBatchStore {
-    fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, StoreError> {
+    fn batch(&self, id: BatchId) -> Result<Option<MapBatch>, StoreError> {
         Ok(self
             .batches
             .read()
@@ -84,7 +84,7 @@ impl BatchStore for MemoryBatchStore {
     }
 }
 
-fn batch_frames(batch: &TerrainBatch) -> Result<Vec<ZBytes>, LinkError> {
+fn batch_frames(batch: &MapBatch) -> Result<Vec<ZBytes>, LinkError> {
     let payload = encode(batch)?;
     split(Seq(batch.batch.0), &payload, BATCH_CHUNK_BYTES)?
         .iter()
@@ -160,7 +160,7 @@ pub async fn fetch_batch(
     team: &TeamId,
     id: BatchId,
     timeout: Duration,
-) -> Result<Option<TerrainBatch>, LinkError> {
+) -> Result<Option<MapBatch>, LinkError> {
     let batch = fetch(session, team, BatchQuery::Id(id), timeout).await?;
     match batch {
         Some(b) if b.batch != id => Err(LinkError::IncompleteReply),
@@ -173,7 +173,7 @@ pub async fn fetch_latest_batch(
     session: &Session,
     team: &TeamId,
     timeout: Duration,
-) -> Result<Option<TerrainBatch>, LinkError> {
+) -> Result<Option<MapBatch>, LinkError> {
     fetch(session, team, BatchQuery::Latest, timeout).await
 }
 
@@ -182,7 +182,7 @@ async fn fetch(
     team: &TeamId,
     query: BatchQuery,
     timeout: Duration,
-) -> Result<Option<TerrainBatch>, LinkError> {
+) -> Result<Option<MapBatch>, LinkError> {
     let replies = session
         .get(keys::batch_query(team, query))
         .congestion_control(CongestionControl::Block)
@@ -212,7 +212,7 @@ async fn fetch(
         };
         let chunk = decode::<Chunk>(&sample.payload().to_bytes())?;
         if let ChunkOutcome::Complete(payload) = reassembler.accept((), chunk, Instant::now())? {
-            return Ok(Some(decode::<TerrainBatch>(&payload)?));
+            return Ok(Some(decode::<MapBatch>(&payload)?));
         }
     }
     Err(if answered {
@@ -252,7 +252,7 @@ impl BatchPublisher {
         options: BatchPublisherOptions,
     ) -> Result<Self, LinkError> {
         let batches = session
-            .declare_publisher(keys::server_stream(team, StreamKind::TerrainBatch))
+            .declare_publisher(keys::server_stream(team, StreamKind::MapBatch))
             .congestion_control(CongestionControl::Block)
             .priority(Priority::DataLow)
             .await?;
@@ -280,7 +280,7 @@ impl BatchPublisher {
 
     /// Publishes `batch` (chunked, blocking under congestion), then announces it.
     /// Store the batch (for [`serve_batches`]) before publishing it.
-    pub async fn publish(&self, batch: &TerrainBatch) -> Result<(), LinkError> {
+    pub async fn publish(&self, batch: &MapBatch) -> Result<(), LinkError> {
         for frame in batch_frames(batch)? {
             self.batches.put(frame).await?;
         }
@@ -324,7 +324,7 @@ async fn announce_loop(
 /// What a walker hears from the server.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BatchEvent {
-    Batch(TerrainBatch),
+    Batch(MapBatch),
     Announce(BatchId),
 }
 
@@ -359,7 +359,7 @@ pub async fn subscribe_batches(
     let (raw_tx, mut raw_rx) = mpsc::channel::<Vec<u8>>(queue.max(1));
     let (event_tx, events) = mpsc::channel(queue.max(1));
     let batches = session
-        .declare_subscriber(keys::server_stream(team, StreamKind::TerrainBatch))
+        .declare_subscriber(keys::server_stream(team, StreamKind::MapBatch))
         .callback(move |sample: Sample| {
             if raw_tx
                 .try_send(sample.payload().to_bytes().into_owned())
@@ -389,7 +389,7 @@ pub async fn subscribe_batches(
                 .map_err(LinkError::from)
                 .and_then(|chunk| Ok(reassembler.accept((), chunk, Instant::now())?));
             let batch = match outcome {
-                Ok(ChunkOutcome::Complete(payload)) => decode::<TerrainBatch>(&payload),
+                Ok(ChunkOutcome::Complete(payload)) => decode::<MapBatch>(&payload),
                 Ok(_) => continue,
                 Err(e) => {
                     tracing::warn!("invalid batch chunk dropped: {e}");
@@ -450,7 +450,7 @@ impl BatchFollower {
 
     /// A live batch arrived: the batches to apply now, oldest first (empty if it is
     /// not new). On error nothing is marked applied; the next event retries.
-    pub async fn on_batch(&mut self, batch: TerrainBatch) -> Result<Vec<TerrainBatch>, LinkError> {
+    pub async fn on_batch(&mut self, batch: MapBatch) -> Result<Vec<MapBatch>, LinkError> {
         if self.is_applied(batch.batch) {
             return Ok(Vec::new());
         }
@@ -458,7 +458,7 @@ impl BatchFollower {
     }
 
     /// The server announced `latest`: fetches and returns what is missing, oldest first.
-    pub async fn on_announce(&mut self, latest: BatchId) -> Result<Vec<TerrainBatch>, LinkError> {
+    pub async fn on_announce(&mut self, latest: BatchId) -> Result<Vec<MapBatch>, LinkError> {
         if self.is_applied(latest) {
             return Ok(Vec::new());
         }
@@ -467,7 +467,7 @@ impl BatchFollower {
     }
 
     /// Dispatches a [`BatchEvent`].
-    pub async fn on_event(&mut self, event: BatchEvent) -> Result<Vec<TerrainBatch>, LinkError> {
+    pub async fn on_event(&mut self, event: BatchEvent) -> Result<Vec<MapBatch>, LinkError> {
         match event {
             BatchEvent::Batch(batch) => self.on_batch(batch).await,
             BatchEvent::Announce(latest) => self.on_announce(latest).await,
@@ -478,13 +478,13 @@ impl BatchFollower {
         self.applied.is_some_and(|applied| id <= applied)
     }
 
-    async fn fetch(&self, id: BatchId) -> Result<TerrainBatch, LinkError> {
+    async fn fetch(&self, id: BatchId) -> Result<MapBatch, LinkError> {
         fetch_batch(&self.session, &self.team, id, self.fetch_timeout)
             .await?
             .ok_or(LinkError::MissingBatch(id))
     }
 
-    async fn catch_up(&mut self, newest: TerrainBatch) -> Result<Vec<TerrainBatch>, LinkError> {
+    async fn catch_up(&mut self, newest: MapBatch) -> Result<Vec<MapBatch>, LinkError> {
         let mut chain = vec![newest];
         // Terminates: validation guarantees base < batch, so ids strictly decrease.
         while let Some(base) = chain

@@ -14,6 +14,28 @@ pub enum OnOff {
     Off,
 }
 
+/// Where the robots' poses come from, team-wide (`--poses`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseSource {
+    /// Each robot's own estimate: the drone's visual-inertial odometry with its depth
+    /// anchored to keyframes; the walker's EKF with visual localization in the map.
+    Estimated,
+    /// The simulator's true poses: isolates mapping and navigation from estimation.
+    GroundTruth,
+}
+
+impl PoseSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PoseSource::Estimated => "estimated",
+            PoseSource::GroundTruth => "ground-truth",
+        }
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct TeamArgs {
     /// Zenoh endpoints to connect to, e.g. `tcp/192.168.1.10:7447` (repeatable).

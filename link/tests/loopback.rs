@@ -4,8 +4,8 @@
 
 use link::*;
 use protocol::{
-    BatchId, CellWire, Chunk, DepthBatch, GridGeometryWire, NoiseParams, PoseWithCovariance,
-    RobotId, Seq, Sequenced, StreamKind, TeamId, TerrainBatch, encode, split,
+    BatchId, CellWire, Chunk, DepthBatch, GridGeometryWire, MapBatch, NoiseParams,
+    PoseWithCovariance, RobotId, Seq, Sequenced, StreamKind, TeamId, encode, split,
 };
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -97,6 +97,7 @@ fn depth(tag: u32, n: usize) -> DepthBatch {
         max_height_m: None,
         points_in_sensor: (0..n).map(|_| [next(), next(), next()]).collect(),
         flight_complete: false,
+        anchor: None,
     }
 }
 
@@ -346,7 +347,7 @@ fn geometry() -> GridGeometryWire {
 }
 
 /// Batch `id` builds on `id - 1`; batch 4 is large enough to need many chunks.
-fn batch(id: u64) -> TerrainBatch {
+fn batch(id: u64) -> MapBatch {
     let n = if id == 4 { 120_000 } else { 50 };
     let cells = (0..n)
         .map(|i| CellWire {
@@ -357,17 +358,20 @@ fn batch(id: u64) -> TerrainBatch {
         .collect::<Vec<_>>();
     let mut cells = cells;
     protocol::normalize_cells(&mut cells);
-    TerrainBatch {
+    MapBatch {
         batch: BatchId(id),
         base: (id > 1).then(|| BatchId(id - 1)),
         stamp_secs: id as f64,
         geometry: geometry(),
         cells,
         complete: false,
+        landmarks: Vec::new(),
+        removed_landmarks: Vec::new(),
+        corrections: Vec::new(),
     }
 }
 
-fn ids(batches: &[TerrainBatch]) -> Vec<u64> {
+fn ids(batches: &[MapBatch]) -> Vec<u64> {
     batches.iter().map(|b| b.batch.0).collect()
 }
 
@@ -452,7 +456,7 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
     );
 
     // A chain with a hole the server cannot fill is an error, and nothing is applied.
-    store.insert(TerrainBatch {
+    store.insert(MapBatch {
         base: Some(BatchId(20)),
         ..batch(21)
     });

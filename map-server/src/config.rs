@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use protocol::TeamId;
 use terrain::GridGeometry;
 
+use crate::landmarks::BackendConfig;
+
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
     pub team: TeamId,
@@ -16,4 +18,6 @@ pub struct ServerConfig {
     pub drones_expected: usize,
     /// Embedded database for published batches; `None` keeps them in memory only.
     pub database: Option<PathBuf>,
+    /// The landmark back end's cadence and pruning.
+    pub backend: BackendConfig,
 }

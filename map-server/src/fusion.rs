@@ -6,10 +6,12 @@
 //! already as cells (height, variance) and each cell is fused as one measurement with the
 //! same Kalman/Mahalanobis rule, so a box seen by the walker replaces the drone's floor.
 
-use protocol::{BatchId, DepthBatch, TerrainBatch, TerrainPatch};
-use terrain::{ElevationMap, FuseStats, GridGeometry, RangeScan};
+use nalgebra::Isometry3;
+use protocol::{BatchId, DepthBatch, MapBatch, TerrainPatch};
+use terrain::{CellUpdate, ElevationMap, FuseStats, GridGeometry, RangeScan};
 use thiserror::Error;
 
+use crate::landmarks::LandmarkDelta;
 use protocol::convert as wire;
 
 /// Why an input could not be fused.
@@ -31,6 +33,10 @@ pub struct TeamTerrain {
     complete: bool,
     /// `complete` became true and no batch has said so yet.
     completion_unpublished: bool,
+    /// Every input since start, so the map can be fused again when bundle adjustment
+    /// moves the keyframes the depth frames are anchored to.
+    depth_inputs: Vec<DepthBatch>,
+    patch_inputs: Vec<Vec<CellUpdate>>,
 }
 
 impl TeamTerrain {
@@ -41,6 +47,8 @@ impl TeamTerrain {
             points_fused: 0,
             complete: false,
             completion_unpublished: false,
+            depth_inputs: Vec::new(),
+            patch_inputs: Vec::new(),
         }
     }
 
@@ -56,17 +64,48 @@ impl TeamTerrain {
         self.points_fused
     }
 
-    /// Fuses one depth batch at the pose it carries.
-    pub fn ingest_depth(&mut self, batch: &DepthBatch) -> FuseStats {
-        let scan = RangeScan {
-            map_from_sensor: wire::isometry(&batch.map_from_sensor),
-            points_in_sensor: &batch.points_in_sensor,
-            noise: wire::noise_model(&batch.noise),
-            max_height_m: batch.max_height_m,
-        };
-        let stats = self.map.fuse_scan(&scan);
+    /// Fuses one depth batch at `map_from_sensor` (the pose it carries, or its anchor
+    /// keyframe's optimized pose) and keeps it for re-anchoring.
+    pub fn ingest_depth(
+        &mut self,
+        batch: &DepthBatch,
+        map_from_sensor: Isometry3<f64>,
+    ) -> FuseStats {
+        let stats = fuse_depth(&mut self.map, batch, map_from_sensor);
         self.points_fused += batch.points_in_sensor.len() as u64;
+        if !batch.points_in_sensor.is_empty() {
+            self.depth_inputs.push(batch.clone());
+        }
         stats
+    }
+
+    /// Fuses every kept input again with the depth poses `pose_of` gives now (after bundle
+    /// adjustment moved keyframes), and marks the cells whose state changed for the next
+    /// batch. A cell that had data keeps it even when no re-anchored point lands on it
+    /// (a published cell cannot be taken back). Returns the number of changed cells.
+    pub fn reanchor(&mut self, pose_of: impl Fn(&DepthBatch) -> Isometry3<f64>) -> usize {
+        let mut fresh = ElevationMap::with_params(*self.map.geometry(), *self.map.params());
+        for batch in &self.depth_inputs {
+            fuse_depth(&mut fresh, batch, pose_of(batch));
+        }
+        for cells in &self.patch_inputs {
+            fresh.fuse_cells(cells);
+        }
+        let (old_h, old_v) = (
+            self.map.heights().as_slice(),
+            self.map.variances().as_slice(),
+        );
+        let (new_h, new_v) = (fresh.heights().as_slice(), fresh.variances().as_slice());
+        let changed: Vec<CellUpdate> = (0..new_h.len())
+            .filter(|&i| !new_h[i].is_nan() && (new_h[i] != old_h[i] || new_v[i] != old_v[i]))
+            .map(|i| CellUpdate {
+                cell: self.map.geometry().from_linear(i),
+                height_m: new_h[i],
+                variance_m2: new_v[i],
+            })
+            .collect();
+        self.map.overwrite_cells(&changed);
+        changed.len()
     }
 
     /// Fuses a walker's laser cells; the patch must be on the team map's grid.
@@ -80,7 +119,9 @@ impl TeamTerrain {
         }
         let cells = wire::cell_updates(self.map.geometry(), &patch.cells);
         self.map.fuse_cells(&cells);
-        Ok(cells.len())
+        let count = cells.len();
+        self.patch_inputs.push(cells);
+        Ok(count)
     }
 
     /// Records that every expected drone has finished: the next batch (and all after it)
@@ -98,21 +139,25 @@ impl TeamTerrain {
 
     /// Cuts the next batch from every cell changed since the previous one; `None` when
     /// there is nothing new to say.
-    pub fn cut_batch(&mut self, stamp_secs: f64) -> Option<TerrainBatch> {
+    pub fn cut_batch(&mut self, stamp_secs: f64, landmarks: LandmarkDelta) -> Option<MapBatch> {
         let changed = self.map.take_changed();
-        if changed.is_empty() && !self.completion_unpublished {
+        let no_landmarks = landmarks == LandmarkDelta::default();
+        if changed.is_empty() && !self.completion_unpublished && no_landmarks {
             return None;
         }
         self.completion_unpublished = false;
         let complete = self.complete;
         let id = BatchId(self.last_batch.map_or(0, |b| b.0 + 1));
-        let batch = TerrainBatch {
+        let batch = MapBatch {
             batch: id,
             base: self.last_batch,
             stamp_secs,
             geometry: wire::geometry_to_wire(self.map.geometry()),
             cells: wire::cells_to_wire(self.map.geometry(), &changed),
             complete,
+            landmarks: landmarks.landmarks,
+            removed_landmarks: landmarks.removed,
+            corrections: landmarks.corrections,
         };
         self.last_batch = Some(id);
         Some(batch)
@@ -120,7 +165,7 @@ impl TeamTerrain {
 
     /// Rebuilds the map from stored batches after a restart (each batch holds the cells'
     /// fused state, so applying them in order restores the map exactly).
-    pub fn restore(&mut self, batches: &[TerrainBatch]) {
+    pub fn restore(&mut self, batches: &[MapBatch]) {
         for batch in batches {
             let cells = wire::cell_updates(self.map.geometry(), &batch.cells);
             self.map.overwrite_cells(&cells);
@@ -129,4 +174,17 @@ impl TeamTerrain {
         }
         self.map.take_changed();
     }
+}
+
+fn fuse_depth(
+    map: &mut ElevationMap,
+    batch: &DepthBatch,
+    map_from_sensor: Isometry3<f64>,
+) -> FuseStats {
+    map.fuse_scan(&RangeScan {
+        map_from_sensor,
+        points_in_sensor: &batch.points_in_sensor,
+        noise: wire::noise_model(&batch.noise),
+        max_height_m: batch.max_height_m,
+    })
 }

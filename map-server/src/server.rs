@@ -10,13 +10,14 @@ use link::{
     BatchPublisher, BatchPublisherOptions, Clock, ReceiverOptions, ReliableReceiver,
     StreamSelector, serve_batches,
 };
-use protocol::{DepthBatch, RobotId, StreamKind, TerrainPatch};
+use protocol::{DepthBatch, Keyframe, RobotId, StreamKind, TerrainPatch};
 use tokio::sync::watch;
 use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::config::ServerConfig;
 use crate::fusion::TeamTerrain;
+use crate::landmarks::{MappingSummary, TeamLandmarks};
 use crate::store::BatchStore;
 
 /// What the server did, for the mission report.
@@ -30,6 +31,12 @@ pub struct ServerSummary {
     pub patches_rejected: u64,
     pub batches_published: u64,
     pub rejected_inputs: u64,
+    /// Inputs accepted before a restart but not yet in a batch, fused again at start.
+    pub inputs_replayed: u64,
+    /// Inputs accepted before a restart and received again (resent): not fused twice.
+    pub inputs_repeated: u64,
+    pub keyframe_bytes: u64,
+    pub mapping: MappingSummary,
 }
 
 /// Runs until `shutdown` turns true; returns what it did.
@@ -46,9 +53,24 @@ pub async fn run(
         None => BatchStore::in_memory(),
     });
     let mut terrain = TeamTerrain::new(config.geometry);
+    let mut landmarks = TeamLandmarks::new(config.backend);
     terrain.restore(&store.all());
-    if !store.is_empty() {
-        info!(batches = store.len(), "restored the map from the database");
+    let mut done_drones: BTreeSet<RobotId> = BTreeSet::new();
+    let mut summary = ServerSummary::default();
+    replay_pending(
+        &store,
+        &mut terrain,
+        &mut landmarks,
+        &mut done_drones,
+        &config,
+        &mut summary,
+    )?;
+    if !store.is_empty() || summary.inputs_replayed > 0 {
+        info!(
+            batches = store.len(),
+            inputs = summary.inputs_replayed,
+            "restored the map from the database"
+        );
     }
     let selector = |stream| StreamSelector {
         team: config.team.clone(),
@@ -67,13 +89,17 @@ pub async fn run(
         ReceiverOptions::default(),
     )
     .await?;
+    let mut keyframes = ReliableReceiver::<Keyframe>::new(
+        &session,
+        selector(StreamKind::Keyframes),
+        ReceiverOptions::default(),
+    )
+    .await?;
     let _queryable = serve_batches(&session, &config.team, store.clone()).await?;
     let publisher =
         BatchPublisher::new(&session, &config.team, BatchPublisherOptions::default()).await?;
     let mut ticker = tokio::time::interval(clock.wall_duration(config.batch_period_s));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut done_drones: BTreeSet<RobotId> = BTreeSet::new();
-    let mut summary = ServerSummary::default();
     info!(
         team = config.team.as_str(),
         cells = config.geometry.cell_count(),
@@ -83,37 +109,107 @@ pub async fn run(
         tokio::select! {
             _ = shutdown.changed() => break,
             Some(received) = depth.recv() => {
-                let batch = received.message;
-                summary.depth_batches += 1;
-                summary.points_fused += batch.points_in_sensor.len() as u64;
-                terrain.ingest_depth(&batch);
-                if batch.flight_complete && done_drones.insert(batch.robot.clone()) {
-                    info!(robot = batch.robot.as_str(), "drone finished its flight");
-                    if done_drones.len() >= config.drones_expected {
-                        terrain.mark_complete();
-                    }
+                if store.accept_input(StreamKind::Depth, &received.message).context("persisting a depth batch")? {
+                    fuse_depth(&mut terrain, &landmarks, &mut done_drones, &config, &received.message, &mut summary);
+                } else {
+                    summary.inputs_repeated += 1;
                 }
             }
             Some(received) = patches.recv() => {
-                summary.patches += 1;
-                if let Err(e) = terrain.ingest_patch(&received.message) {
-                    summary.patches_rejected += 1;
-                    warn!(robot = received.robot.as_str(), "laser patch refused: {e}");
+                if store.accept_input(StreamKind::TerrainPatch, &received.message).context("persisting a laser patch")? {
+                    fuse_patch(&mut terrain, &received.message, &mut summary);
+                } else {
+                    summary.inputs_repeated += 1;
+                }
+            }
+            Some(received) = keyframes.recv() => {
+                if store.accept_input(StreamKind::Keyframes, &received.message).context("persisting a keyframe")? {
+                    landmarks.ingest(&received.message);
+                } else {
+                    summary.inputs_repeated += 1;
                 }
             }
             _ = ticker.tick() => {
-                if let Some(batch) = terrain.cut_batch(clock.now_secs()) {
+                let delta = tokio::task::block_in_place(|| landmarks.run_round());
+                if delta.is_some() {
+                    let moved = terrain.reanchor(|batch| landmarks.depth_pose(batch));
+                    info!(cells = moved, "elevation re-anchored to the adjusted keyframes");
+                }
+                if let Some(batch) = terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
                     store.append(batch.clone()).context("persisting a terrain batch")?;
                     publisher.publish(&batch).await?;
                     summary.batches_published += 1;
-                    info!(batch = batch.batch.0, cells = batch.cells.len(), complete = batch.complete, "terrain batch published");
+                    info!(batch = batch.batch.0, cells = batch.cells.len(), landmarks = batch.landmarks.len(), complete = batch.complete, "map batch published");
                 }
             }
         }
     }
-    let (d, p) = (depth.stats(), patches.stats());
+    let (d, p, k) = (depth.stats(), patches.stats(), keyframes.stats());
     summary.depth_bytes = d.bytes;
     summary.patch_bytes = p.bytes;
-    summary.rejected_inputs = d.rejected + p.rejected;
+    summary.keyframe_bytes = k.bytes;
+    summary.rejected_inputs = d.rejected + p.rejected + k.rejected;
+    summary.mapping = landmarks.summary().clone();
     Ok(summary)
+}
+
+fn fuse_depth(
+    terrain: &mut TeamTerrain,
+    landmarks: &TeamLandmarks,
+    done_drones: &mut BTreeSet<RobotId>,
+    config: &ServerConfig,
+    batch: &DepthBatch,
+    summary: &mut ServerSummary,
+) {
+    summary.depth_batches += 1;
+    summary.points_fused += batch.points_in_sensor.len() as u64;
+    terrain.ingest_depth(batch, landmarks.depth_pose(batch));
+    if batch.flight_complete && done_drones.insert(batch.robot.clone()) {
+        info!(robot = batch.robot.as_str(), "drone finished its flight");
+        if done_drones.len() >= config.drones_expected {
+            terrain.mark_complete();
+        }
+    }
+}
+
+fn fuse_patch(terrain: &mut TeamTerrain, patch: &TerrainPatch, summary: &mut ServerSummary) {
+    summary.patches += 1;
+    if let Err(e) = terrain.ingest_patch(patch) {
+        summary.patches_rejected += 1;
+        warn!(robot = patch.robot.as_str(), "laser patch refused: {e}");
+    }
+}
+
+/// Fuses the inputs accepted before a restart that no stored batch covers yet, so what
+/// was accepted is not lost with the process.
+fn replay_pending(
+    store: &BatchStore,
+    terrain: &mut TeamTerrain,
+    landmarks: &mut TeamLandmarks,
+    done_drones: &mut BTreeSet<RobotId>,
+    config: &ServerConfig,
+    summary: &mut ServerSummary,
+) -> anyhow::Result<()> {
+    for input in store.pending_inputs().context("reading pending inputs")? {
+        match input.stream {
+            StreamKind::Depth => {
+                let batch: DepthBatch = input.decode().context("a stored depth batch")?;
+                fuse_depth(terrain, landmarks, done_drones, config, &batch, summary);
+            }
+            StreamKind::Keyframes => {
+                let keyframe: Keyframe = input.decode().context("a stored keyframe")?;
+                landmarks.ingest(&keyframe);
+            }
+            StreamKind::TerrainPatch => {
+                let patch: TerrainPatch = input.decode().context("a stored laser patch")?;
+                fuse_patch(terrain, &patch, summary);
+            }
+            other => warn!(
+                stream = other.as_str(),
+                "stored input of an unexpected stream skipped"
+            ),
+        }
+        summary.inputs_replayed += 1;
+    }
+    Ok(())
 }

@@ -1,15 +1,26 @@
 //! Published batches, kept so any batch can be fetched again by id, and persisted in an
 //! embedded database (redb: ACID, stable file format) so a restarted server resumes its map
 //! and its batch numbering.
+//!
+//! Inputs (depth batches, laser patches) are persisted too, before they are fused: each
+//! accepted `(stream, robot, seq)` is recorded, so a message resent after a restart is
+//! recognised and fused only once, and the accepted messages not yet covered by a
+//! published batch are kept, so a restart replays them instead of losing them. Appending a
+//! batch drops those inputs in the same transaction, since the batch now holds their
+//! fused state.
 
 use std::path::Path;
 use std::sync::{PoisonError, RwLock};
 
-use protocol::{BatchId, TerrainBatch};
+use protocol::{BatchId, MapBatch, RobotId, Seq, Sequenced, StreamKind, WireMessage};
 use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use thiserror::Error;
 
-const BATCHES: TableDefinition<u64, &[u8]> = TableDefinition::new("terrain_batches");
+const BATCHES: TableDefinition<u64, &[u8]> = TableDefinition::new("map_batches");
+/// Accepted inputs not yet covered by a batch, in acceptance order: stream name, message.
+const PENDING_INPUTS: TableDefinition<u64, (&str, &[u8])> = TableDefinition::new("pending_inputs");
+/// Every accepted input: (stream name, robot, seq).
+const ACCEPTED: TableDefinition<(&str, &str, u64), ()> = TableDefinition::new("accepted_inputs");
 
 #[derive(Debug, Error)]
 pub enum StoreError {
@@ -22,6 +33,8 @@ pub enum StoreError {
     },
     #[error("batch does not encode: {0}")]
     Encode(protocol::EncodeError),
+    #[error("stored input {index} names no known stream: {stream}")]
+    UnknownStream { index: u64, stream: String },
     #[error("batch {got} does not follow batch {expected:?}")]
     OutOfOrder { got: u64, expected: Option<u64> },
 }
@@ -34,7 +47,7 @@ fn db_error(e: impl Into<redb::Error>) -> StoreError {
 /// Shared between the server loop (appends) and the batch queryable (reads).
 pub struct BatchStore {
     db: Option<Database>,
-    batches: RwLock<Vec<TerrainBatch>>,
+    batches: RwLock<Vec<MapBatch>>,
 }
 
 impl BatchStore {
@@ -51,6 +64,8 @@ impl BatchStore {
         let db = Database::create(path).map_err(db_error)?;
         let txn = db.begin_write().map_err(db_error)?;
         txn.open_table(BATCHES).map_err(db_error)?;
+        txn.open_table(PENDING_INPUTS).map_err(db_error)?;
+        txn.open_table(ACCEPTED).map_err(db_error)?;
         txn.commit().map_err(db_error)?;
         let mut batches = Vec::new();
         let txn = db.begin_read().map_err(db_error)?;
@@ -76,7 +91,7 @@ impl BatchStore {
         })
     }
 
-    fn read(&self) -> std::sync::RwLockReadGuard<'_, Vec<TerrainBatch>> {
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, Vec<MapBatch>> {
         self.batches.read().unwrap_or_else(PoisonError::into_inner)
     }
 
@@ -93,12 +108,12 @@ impl BatchStore {
     }
 
     /// Every stored batch, in order (to rebuild the map after a restart).
-    pub fn all(&self) -> Vec<TerrainBatch> {
+    pub fn all(&self) -> Vec<MapBatch> {
         self.read().clone()
     }
 
     /// Appends the next batch; it must follow the latest one. Durable before it returns.
-    pub fn append(&self, batch: TerrainBatch) -> Result<(), StoreError> {
+    pub fn append(&self, batch: MapBatch) -> Result<(), StoreError> {
         let mut batches = self.batches.write().unwrap_or_else(PoisonError::into_inner);
         let expected = batches.len() as u64;
         if batch.batch.0 != expected {
@@ -115,6 +130,9 @@ impl BatchStore {
                 table
                     .insert(batch.batch.0, bytes.as_slice())
                     .map_err(db_error)?;
+                // The batch holds the fused state of every input accepted so far.
+                let mut pending = txn.open_table(PENDING_INPUTS).map_err(db_error)?;
+                pending.retain(|_, _| false).map_err(db_error)?;
             }
             txn.commit().map_err(db_error)?;
         }
@@ -123,8 +141,104 @@ impl BatchStore {
     }
 }
 
+/// An input accepted before the latest batch was cut, to be fused again after a restart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PendingInput {
+    pub stream: StreamKind,
+    /// The message as encoded on the wire (`protocol::encode`).
+    pub bytes: Vec<u8>,
+}
+
+impl PendingInput {
+    /// Decodes the stored message (validated like any wire input).
+    pub fn decode<M: WireMessage>(&self) -> Result<M, protocol::DecodeError> {
+        protocol::decode(&self.bytes)
+    }
+}
+
+impl BatchStore {
+    /// Persists an input before it is fused, durably when backed by a file. Returns false
+    /// when this `(stream, robot, seq)` was accepted before: a resend after a restart,
+    /// whose data is already in the map or among the pending inputs.
+    ///
+    /// In memory there is no restart to survive, and the reliable receiver already drops
+    /// repeats, so this only returns true.
+    pub fn accept_input<M: WireMessage + Sequenced>(
+        &self,
+        stream: StreamKind,
+        message: &M,
+    ) -> Result<bool, StoreError> {
+        let Some(db) = &self.db else {
+            return Ok(true);
+        };
+        let key = (stream.as_str(), message.robot().as_str(), message.seq().0);
+        let bytes = protocol::encode(message).map_err(StoreError::Encode)?;
+        let txn = db.begin_write().map_err(db_error)?;
+        {
+            let mut accepted = txn.open_table(ACCEPTED).map_err(db_error)?;
+            if accepted.insert(key, ()).map_err(db_error)?.is_some() {
+                return Ok(false);
+            }
+            let mut pending = txn.open_table(PENDING_INPUTS).map_err(db_error)?;
+            let next = match pending.last().map_err(db_error)? {
+                Some((index, _)) => index.value() + 1,
+                None => 0,
+            };
+            pending
+                .insert(next, (stream.as_str(), bytes.as_slice()))
+                .map_err(db_error)?;
+        }
+        txn.commit().map_err(db_error)?;
+        Ok(true)
+    }
+
+    /// Inputs accepted since the latest batch, in the order they were accepted.
+    pub fn pending_inputs(&self) -> Result<Vec<PendingInput>, StoreError> {
+        let Some(db) = &self.db else {
+            return Ok(Vec::new());
+        };
+        let txn = db.begin_read().map_err(db_error)?;
+        let table = txn.open_table(PENDING_INPUTS).map_err(db_error)?;
+        let mut inputs = Vec::new();
+        for entry in table.iter().map_err(db_error)? {
+            let (index, value) = entry.map_err(db_error)?;
+            let (name, bytes) = value.value();
+            let stream =
+                StreamKind::from_segment(name).ok_or_else(|| StoreError::UnknownStream {
+                    index: index.value(),
+                    stream: name.to_owned(),
+                })?;
+            inputs.push(PendingInput {
+                stream,
+                bytes: bytes.to_vec(),
+            });
+        }
+        Ok(inputs)
+    }
+
+    /// Sequence numbers of `robot`'s `stream` ever accepted (from the file; empty in
+    /// memory): what a test compares with what the robot sent.
+    pub fn accepted_seqs(
+        &self,
+        stream: StreamKind,
+        robot: &RobotId,
+    ) -> Result<Vec<Seq>, StoreError> {
+        let Some(db) = &self.db else {
+            return Ok(Vec::new());
+        };
+        let txn = db.begin_read().map_err(db_error)?;
+        let table = txn.open_table(ACCEPTED).map_err(db_error)?;
+        let (s, r) = (stream.as_str(), robot.as_str());
+        table
+            .range((s, r, 0)..=(s, r, u64::MAX))
+            .map_err(db_error)?
+            .map(|entry| entry.map(|(key, _)| Seq(key.value().2)).map_err(db_error))
+            .collect()
+    }
+}
+
 impl link::BatchStore for BatchStore {
-    fn batch(&self, id: BatchId) -> Result<Option<TerrainBatch>, link::StoreError> {
+    fn batch(&self, id: BatchId) -> Result<Option<MapBatch>, link::StoreError> {
         Ok(usize::try_from(id.0)
             .ok()
             .and_then(|i| self.read().get(i).cloned()))
@@ -140,8 +254,8 @@ mod tests {
     use super::*;
     use protocol::{CellWire, GridGeometryWire};
 
-    fn batch(id: u64) -> TerrainBatch {
-        TerrainBatch {
+    fn batch(id: u64) -> MapBatch {
+        MapBatch {
             batch: BatchId(id),
             base: id.checked_sub(1).map(BatchId),
             stamp_secs: id as f64,
@@ -157,6 +271,9 @@ mod tests {
                 variance_m2: 1e-4,
             }],
             complete: false,
+            landmarks: Vec::new(),
+            removed_landmarks: Vec::new(),
+            corrections: Vec::new(),
         }
     }
 
@@ -179,5 +296,73 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
+    }
+
+    fn patch(seq: u64) -> protocol::TerrainPatch {
+        protocol::TerrainPatch {
+            robot: RobotId::new("walker1").unwrap(),
+            seq: Seq(seq),
+            stamp_secs: seq as f64,
+            geometry: batch(0).geometry,
+            cells: vec![CellWire {
+                index: seq as u32,
+                height_m: 0.1,
+                variance_m2: 1e-3,
+            }],
+        }
+    }
+
+    #[test]
+    fn inputs_are_kept_until_a_batch_covers_them_and_accepted_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.redb");
+        let walker = RobotId::new("walker1").unwrap();
+        {
+            let store = BatchStore::open(&path).unwrap();
+            assert!(
+                store
+                    .accept_input(StreamKind::TerrainPatch, &patch(5))
+                    .unwrap()
+            );
+            store.append(batch(0)).unwrap();
+            for seq in [6, 7] {
+                assert!(
+                    store
+                        .accept_input(StreamKind::TerrainPatch, &patch(seq))
+                        .unwrap()
+                );
+            }
+            assert!(
+                !store
+                    .accept_input(StreamKind::TerrainPatch, &patch(6))
+                    .unwrap()
+            );
+        }
+        // As after a crash: the inputs after the last batch come back, in order, once.
+        let store = BatchStore::open(&path).unwrap();
+        let pending = store.pending_inputs().unwrap();
+        let replayed: Vec<protocol::TerrainPatch> =
+            pending.iter().map(|p| p.decode().unwrap()).collect();
+        assert_eq!(replayed, vec![patch(6), patch(7)]);
+        assert!(pending.iter().all(|p| p.stream == StreamKind::TerrainPatch));
+        assert!(
+            !store
+                .accept_input(StreamKind::TerrainPatch, &patch(5))
+                .unwrap()
+        );
+        assert_eq!(
+            store
+                .accepted_seqs(StreamKind::TerrainPatch, &walker)
+                .unwrap(),
+            vec![Seq(5), Seq(6), Seq(7)]
+        );
+        assert!(
+            store
+                .accepted_seqs(StreamKind::Depth, &walker)
+                .unwrap()
+                .is_empty()
+        );
+        store.append(batch(1)).unwrap();
+        assert!(store.pending_inputs().unwrap().is_empty());
     }
 }

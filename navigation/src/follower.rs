@@ -175,6 +175,15 @@ impl PathFollower {
         &self.path_odom
     }
 
+    /// Moves the path by `correction` (new odometry frame from old) and keeps the
+    /// progress along it: a map correction moved where the plan lies in the control frame.
+    pub fn transform_path(&mut self, correction: &nalgebra::Isometry2<f64>) {
+        for p in &mut self.path_odom {
+            *p = correction * *p;
+        }
+        self.segment_start = correction * self.segment_start;
+    }
+
     /// One control step. `dt_secs` is the time since the previous call (used by the I and D
     /// terms; a non-positive or non-finite value disables them for this step).
     pub fn update(&mut self, odom_from_body: Pose2, dt_secs: f64) -> FollowUpdate {

@@ -27,6 +27,7 @@ fn depth_batch(points: usize) -> DepthBatch {
         max_height_m: Some(1.0),
         points_in_sensor: (0..points).map(|_| [next(), next(), next()]).collect(),
         flight_complete: false,
+        anchor: None,
     }
 }
 

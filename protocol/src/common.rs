@@ -78,13 +78,8 @@ impl PoseWithCovariance {
 
 impl Validate for PoseWithCovariance {
     fn validate(&self) -> Result<(), ValidationError> {
-        finite("pose translation", self.translation_m)?;
-        finite("pose rotation", self.rotation)?;
+        check_rigid("pose", self.translation_m, self.rotation)?;
         finite("pose covariance", self.covariance)?;
-        let norm = self.rotation.iter().map(|q| q * q).sum::<f64>().sqrt();
-        if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
-            return Err(ValidationError::NotUnitQuaternion { norm });
-        }
         non_negative(
             "pose covariance diagonal",
             (0..6).map(|i| self.covariance[i * 7]),
@@ -116,6 +111,20 @@ pub struct Ack {
     pub robot: RobotId,
     pub stream: StreamKind,
     pub seq: Seq,
+}
+
+/// A rigid transform must be finite with a unit quaternion.
+pub(crate) fn check_rigid(
+    field: &'static str,
+    translation_m: [f64; 3],
+    rotation: [f64; 4],
+) -> Result<(), ValidationError> {
+    finite(field, translation_m.into_iter().chain(rotation))?;
+    let norm = rotation.iter().map(|q| q * q).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > QUATERNION_NORM_TOLERANCE {
+        return Err(ValidationError::NotUnitQuaternion { norm });
+    }
+    Ok(())
 }
 
 impl Validate for Ack {

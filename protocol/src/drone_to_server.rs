@@ -72,6 +72,19 @@ pub struct DepthBatch {
     /// The last message of a flight: every frame before it has been sent. Carries no
     /// points; the map-server counts finished drones to know when the map is complete.
     pub flight_complete: bool,
+    /// The keyframe this frame was taken after, so the server can re-anchor the points
+    /// when bundle adjustment moves that keyframe. `None` for frames with no keyframe.
+    pub anchor: Option<DepthAnchor>,
+}
+
+/// A depth frame's pose relative to a keyframe of the same robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DepthAnchor {
+    /// [`crate::Keyframe::index`] of the keyframe.
+    pub keyframe: u64,
+    /// `keyframe_camera_from_sensor`: translation (m) and unit quaternion (w, x, y, z).
+    pub translation_m: [f64; 3],
+    pub rotation: [f64; 4],
 }
 
 impl Validate for DepthBatch {
@@ -82,6 +95,9 @@ impl Validate for DepthBatch {
         quadratic_sigma("noise.along", self.noise.along)?;
         quadratic_sigma("noise.lateral", self.noise.lateral)?;
         finite("max_height_m", self.max_height_m.map(f64::from))?;
+        if let Some(anchor) = &self.anchor {
+            crate::common::check_rigid("anchor", anchor.translation_m, anchor.rotation)?;
+        }
         at_most(
             "points_in_sensor",
             self.points_in_sensor.len(),

@@ -22,7 +22,7 @@ use serde::de::DeserializeOwned;
 /// First bytes of every Tandem envelope.
 pub const MAGIC: [u8; 4] = *b"TNDM";
 /// Version of the whole wire format; bump on any change of field or variant order.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Length of the envelope header in bytes.
 pub const HEADER_LEN: usize = 12;
 /// Flag bit: the payload is lz4-compressed.
@@ -37,10 +37,11 @@ pub enum MessageKind {
     DepthBatch = 1,
     TerrainPatch = 2,
     WalkerTelemetry = 3,
-    TerrainBatch = 4,
+    MapBatch = 4,
     BatchAnnounce = 5,
     Ack = 6,
     Chunk = 7,
+    Keyframe = 8,
 }
 
 impl MessageKind {

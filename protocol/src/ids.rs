@@ -129,18 +129,21 @@ pub enum StreamKind {
     /// Robot → anyone small droppable pose telemetry.
     Telemetry,
     /// Server → walkers map batches (chunked, re-fetchable).
-    TerrainBatch,
+    MapBatch,
     /// Server → walkers announcement of the latest batch id (small, express).
     BatchAnnounce,
+    /// Robot → server keyframes with landmark observations (reliable).
+    Keyframes,
 }
 
 impl StreamKind {
-    pub const ALL: [StreamKind; 5] = [
+    pub const ALL: [StreamKind; 6] = [
         StreamKind::Depth,
         StreamKind::TerrainPatch,
         StreamKind::Telemetry,
-        StreamKind::TerrainBatch,
+        StreamKind::MapBatch,
         StreamKind::BatchAnnounce,
+        StreamKind::Keyframes,
     ];
 
     /// The key-expression segment naming this stream.
@@ -149,8 +152,9 @@ impl StreamKind {
             StreamKind::Depth => "depth",
             StreamKind::TerrainPatch => "terrain_patch",
             StreamKind::Telemetry => "telemetry",
-            StreamKind::TerrainBatch => "terrain_batch",
+            StreamKind::MapBatch => "map_batch",
             StreamKind::BatchAnnounce => "batch_announce",
+            StreamKind::Keyframes => "keyframes",
         }
     }
 

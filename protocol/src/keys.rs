@@ -11,9 +11,9 @@
 //! | `tandem/<team>/<walker>/terrain_patch` | [`crate::Chunk`]s of a [`crate::TerrainPatch`] | walker → server, reliable stream |
 //! | `tandem/<team>/<robot>/<stream>/ack` | [`crate::Ack`] | receiver → sender of `<stream>` |
 //! | `tandem/<team>/<robot>/telemetry` | [`crate::WalkerTelemetry`] | robot → anyone, droppable, express |
-//! | `tandem/<team>/server/terrain_batch` | [`crate::Chunk`]s of a [`crate::TerrainBatch`] | server → walkers, blocking, low priority |
+//! | `tandem/<team>/server/map_batch` | [`crate::Chunk`]s of a [`crate::MapBatch`] | server → walkers, blocking, low priority |
 //! | `tandem/<team>/server/batch_announce` | [`crate::BatchAnnounce`] | server → walkers, small, express, repeated |
-//! | `tandem/<team>/server/batches/<id>` | query; replies are [`crate::Chunk`]s of a [`crate::TerrainBatch`] | walker → server (queryable on `batches/*`) |
+//! | `tandem/<team>/server/batches/<id>` | query; replies are [`crate::Chunk`]s of a [`crate::MapBatch`] | walker → server (queryable on `batches/*`) |
 //! | `tandem/<team>/server/batches/latest` | query for the newest batch | walker → server |
 //!
 //! Subscribers for "every robot of a team" use `*` in the robot segment
@@ -136,8 +136,8 @@ mod tests {
             "tandem/alpha/*/terrain_patch"
         );
         assert_eq!(
-            server_stream(&team(), StreamKind::TerrainBatch),
-            "tandem/alpha/server/terrain_batch"
+            server_stream(&team(), StreamKind::MapBatch),
+            "tandem/alpha/server/map_batch"
         );
         assert_eq!(batches_queryable(&team()), "tandem/alpha/server/batches/*");
     }
@@ -153,10 +153,7 @@ mod tests {
             );
         }
         assert_eq!(parse_robot_stream("tandem/alpha/walker-2/depth/ack"), None);
-        assert_eq!(
-            parse_robot_stream("tandem/alpha/server/terrain_batch"),
-            None
-        );
+        assert_eq!(parse_robot_stream("tandem/alpha/server/map_batch"), None);
         assert_eq!(parse_robot_stream("other/alpha/w/depth"), None);
         assert_eq!(parse_robot_stream("tandem/alpha/w/unknown"), None);
     }

@@ -33,6 +33,7 @@ pub mod convert;
 pub mod drone_to_server;
 pub mod envelope;
 pub mod ids;
+pub mod keyframe;
 pub mod keys;
 pub mod server_to_walker;
 mod validate;
@@ -41,13 +42,14 @@ pub mod walker_to_server;
 pub use chunk::{Chunk, ChunkError, ChunkOutcome, Reassembler, ReassemblerLimits, split};
 pub use codec::{decode, encode};
 pub use common::{Ack, PoseWithCovariance, Sequenced};
-pub use drone_to_server::{DepthBatch, NoiseParams};
+pub use drone_to_server::{DepthAnchor, DepthBatch, NoiseParams};
 pub use envelope::{
     DecodeError, EncodeError, HEADER_LEN, MAGIC, MessageKind, PROTOCOL_VERSION, WireMessage,
     peek_kind,
 };
 pub use ids::{BatchId, IdError, RobotId, Seq, StreamKind, TeamId};
-pub use server_to_walker::{BatchAnnounce, TerrainBatch};
+pub use keyframe::{CameraWire, Keyframe, ObservationWire};
+pub use server_to_walker::{BatchAnnounce, LandmarkWire, MapBatch, TrajectoryCorrection};
 pub use validate::{Validate, ValidationError};
 pub use walker_to_server::{
     CellWire, GridGeometryWire, TerrainPatch, WalkerTelemetry, normalize_cells,

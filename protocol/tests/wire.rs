@@ -29,6 +29,7 @@ fn depth(points: Vec<[f32; 3]>) -> DepthBatch {
         max_height_m: Some(1.5),
         points_in_sensor: points,
         flight_complete: false,
+        anchor: None,
     }
 }
 
@@ -98,13 +99,16 @@ fn every_message_round_trips() {
         pose: pose(),
         goal_reached: true,
     });
-    round_trip(&TerrainBatch {
+    round_trip(&MapBatch {
         batch: BatchId(5),
         base: Some(BatchId(4)),
         stamp_secs: 8.0,
         geometry: geometry(),
         cells: cells(0..100),
         complete: true,
+        landmarks: Vec::new(),
+        removed_landmarks: Vec::new(),
+        corrections: Vec::new(),
     });
     round_trip(&BatchAnnounce { latest: BatchId(9) });
     round_trip(&Ack {
@@ -422,17 +426,20 @@ fn impossible_grids_and_indices_are_rejected() {
             "{geometry:?}"
         );
     }
-    let backwards = TerrainBatch {
+    let backwards = MapBatch {
         batch: BatchId(3),
         base: Some(BatchId(3)),
         stamp_secs: 0.0,
         geometry: geometry(),
         cells: vec![],
         complete: false,
+        landmarks: Vec::new(),
+        removed_landmarks: Vec::new(),
+        corrections: Vec::new(),
     };
-    let forged = forge_message(MessageKind::TerrainBatch, &backwards);
+    let forged = forge_message(MessageKind::MapBatch, &backwards);
     assert!(matches!(
-        decode::<TerrainBatch>(&forged),
+        decode::<MapBatch>(&forged),
         Err(DecodeError::Invalid(ValidationError::Inconsistent(_)))
     ));
 }
@@ -487,7 +494,7 @@ proptest! {
     fn garbage_never_panics(bytes in prop::collection::vec(any::<u8>(), 0..2000)) {
         let _ = decode::<DepthBatch>(&bytes);
         let _ = decode::<TerrainPatch>(&bytes);
-        let _ = decode::<TerrainBatch>(&bytes);
+        let _ = decode::<MapBatch>(&bytes);
         let _ = decode::<WalkerTelemetry>(&bytes);
         let _ = decode::<Ack>(&bytes);
         let _ = decode::<Chunk>(&bytes);
@@ -499,7 +506,7 @@ proptest! {
         let bytes = forge(PROTOCOL_VERSION, kind, flags, &body);
         let _ = decode::<DepthBatch>(&bytes);
         let _ = decode::<TerrainPatch>(&bytes);
-        let _ = decode::<TerrainBatch>(&bytes);
+        let _ = decode::<MapBatch>(&bytes);
         let _ = decode::<WalkerTelemetry>(&bytes);
         let _ = decode::<BatchAnnounce>(&bytes);
         let _ = decode::<Ack>(&bytes);
@@ -517,4 +524,94 @@ proptest! {
             prop_assert!(message.validate().is_ok());
         }
     }
+}
+
+fn keyframe() -> Keyframe {
+    Keyframe {
+        robot: robot(),
+        seq: Seq(7),
+        index: 2,
+        stamp_secs: 3.5,
+        odom_from_camera: pose(),
+        camera: CameraWire {
+            width_px: 752,
+            height_px: 480,
+            projection: [257.8, 257.8, 376.0, 240.0],
+            distortion: [-0.05, 0.002, 1e-4, -1e-4],
+            max_radius: 1.8,
+        },
+        observations: (0..50)
+            .map(|i| ObservationWire {
+                pixel: [i as f32 * 10.0, 100.5],
+                descriptor: [i, !i, i * 3, 7],
+                track: i,
+            })
+            .collect(),
+        final_keyframe: false,
+    }
+}
+
+fn batch_with_landmarks() -> MapBatch {
+    MapBatch {
+        batch: BatchId(3),
+        base: Some(BatchId(2)),
+        stamp_secs: 9.0,
+        geometry: geometry(),
+        cells: cells([1, 5]),
+        complete: false,
+        landmarks: vec![LandmarkWire {
+            id: 11,
+            position_m: [1.0, 2.0, 0.5],
+            descriptor: [1, 2, 3, 4],
+            sigma_m: 0.01,
+        }],
+        removed_landmarks: vec![4, 9],
+        corrections: vec![TrajectoryCorrection {
+            robot: robot(),
+            map_from_odom_xyz_m: [0.1, -0.2, 0.0],
+            map_from_odom_yaw_rad: 0.05,
+        }],
+    }
+}
+
+#[test]
+fn keyframes_and_landmark_batches_round_trip() {
+    round_trip(&keyframe());
+    round_trip(&batch_with_landmarks());
+    let mut anchored = depth(vec![[1.0, 2.0, 3.0]]);
+    anchored.anchor = Some(DepthAnchor {
+        keyframe: 2,
+        translation_m: [0.1, 0.0, 0.0],
+        rotation: [1.0, 0.0, 0.0, 0.0],
+    });
+    round_trip(&anchored);
+}
+
+#[test]
+fn bad_keyframes_and_landmarks_are_rejected() {
+    let mut off_image = keyframe();
+    off_image.observations[3].pixel = [752.0, 10.0];
+    assert!(encode(&off_image).is_err());
+    let mut nan_pixel = keyframe();
+    nan_pixel.observations[0].pixel[1] = f32::NAN;
+    assert!(encode(&nan_pixel).is_err());
+    let mut bad_camera = keyframe();
+    bad_camera.camera.projection[0] = -1.0;
+    assert!(encode(&bad_camera).is_err());
+    let mut nan_landmark = batch_with_landmarks();
+    nan_landmark.landmarks[0].position_m[2] = f64::INFINITY;
+    assert!(encode(&nan_landmark).is_err());
+    let mut negative_sigma = batch_with_landmarks();
+    negative_sigma.landmarks[0].sigma_m = -0.1;
+    assert!(encode(&negative_sigma).is_err());
+    let mut bad_anchor = depth(vec![]);
+    bad_anchor.anchor = Some(DepthAnchor {
+        keyframe: 1,
+        translation_m: [0.0; 3],
+        rotation: [0.9, 0.0, 0.0, 0.0],
+    });
+    assert!(encode(&bad_anchor).is_err());
+    // Forged past `encode`'s own check: decode must refuse it too.
+    let bytes = forge_message(MessageKind::Keyframe, &off_image);
+    assert!(decode::<Keyframe>(&bytes).is_err());
 }

@@ -142,6 +142,11 @@ impl DroneFlight {
             .collect()
     }
 
+    /// `body_from_camera` of the plan's camera tilt (a calibration the drone knows).
+    pub fn body_from_camera(&self) -> Isometry3<f64> {
+        drone_camera_mount(self.camera_pitch_rad)
+    }
+
     /// Ground-truth `map_from_camera` at `t_s` with the plan's camera tilt.
     pub fn camera_pose_at(&self, t_s: f64) -> Isometry3<f64> {
         self.pose_at(t_s) * drone_camera_mount(self.camera_pitch_rad)

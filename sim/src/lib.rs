@@ -7,11 +7,16 @@
 //! map x east, y north, z up; body x forward, y left, z up; metres, seconds, radians.
 
 pub mod drone;
+pub mod gait;
+pub mod imu;
 pub mod judge;
+pub mod landmarks;
 pub mod rubble;
 pub mod scenario;
 pub mod sensors;
 pub mod truth;
+pub mod vio;
+pub mod vision_sensor;
 pub mod walker;
 pub mod world;
 

@@ -1,5 +1,6 @@
 //! Full and incremental traversability on the 9 × 5 m scaffold map at 4 cm, against the
-//! per-cell reference (window gather + SVD plane fit per cell), same map, same run.
+//! per-cell reference (window gather + SVD plane fit per cell), same map, same run. The
+//! printed times are the fastest run (least disturbed on a shared machine).
 
 mod common;
 
@@ -25,7 +26,7 @@ fn traversability(c: &mut Criterion) {
         black_box(traversability_reference(black_box(&elevation), &params));
     });
     println!(
-        "traversability full {}x{}: {:.3} ms, per-cell reference {:.1} ms, ratio {:.0}x",
+        "traversability full {}x{}: {:.3} ms (budget 1 ms, one core), per-cell reference {:.1} ms, ratio {:.0}x",
         geometry.cols,
         geometry.rows,
         full.as_secs_f64() * 1e3,

@@ -24,7 +24,7 @@ pub fn team_keys(team: &TeamId) -> Vec<String> {
             all.push(keys::ack(team, robot, stream));
         }
     }
-    all.push(keys::server_stream(team, StreamKind::TerrainBatch));
+    all.push(keys::server_stream(team, StreamKind::MapBatch));
     all.push(keys::server_stream(team, StreamKind::BatchAnnounce));
     all
 }

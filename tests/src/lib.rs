@@ -2,16 +2,19 @@
 //! with its own Zenoh session, connected over TCP on loopback, either as tasks of this
 //! process or as three separate programs.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use link::{Clock, LinkConfig};
 use protocol::{RobotId, TeamId};
 pub mod faults;
+pub mod netns;
 
-use walker_agent::{MissionReport, Mode, PlannerKind, StreamSummary, WalkerConfig};
+use walker_agent::{MissionReport, Mode, PlannerKind, PoseSource, StreamSummary, WalkerConfig};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -26,6 +29,11 @@ pub struct MissionOptions {
     pub rate: f64,
     /// A fourth session publishes garbage on every Tandem key during the run.
     pub garbage: bool,
+    pub poses: PoseSource,
+    /// The walker fuses map poses after its first localization.
+    pub localization: bool,
+    /// The map-server serves the pruned landmark map.
+    pub prune: bool,
 }
 
 impl Default for MissionOptions {
@@ -39,6 +47,9 @@ impl Default for MissionOptions {
             planner: PlannerKind::RrtStar,
             rate: 20.0,
             garbage: false,
+            poses: PoseSource::GroundTruth,
+            localization: true,
+            prune: true,
         }
     }
 }
@@ -64,9 +75,11 @@ fn walker_config(opts: &MissionOptions) -> WalkerConfig {
         mode: opts.mode,
         seed: opts.seed,
         laser_enabled: opts.walker_laser,
+        poses: opts.poses,
         ..Default::default()
     };
     walker.navigator.planner = opts.planner;
+    walker.estimator.localization_enabled = opts.localization;
     walker
 }
 
@@ -104,6 +117,13 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         batch_period_s: 1.0,
         drones_expected: 1,
         database: None,
+        backend: map_server::landmarks::BackendConfig {
+            prune: opts
+                .prune
+                .then(|| map_server::landmarks::BackendConfig::default().prune)
+                .flatten(),
+            ..Default::default()
+        },
     };
     let server = tokio::spawn(map_server::run(
         server_config,
@@ -116,6 +136,7 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         robot: RobotId::new("drone1").context("robot id")?,
         drone: drone_agent::DroneConfig {
             seed: opts.seed,
+            poses: opts.poses,
             ..Default::default()
         },
         pace_bytes_per_sec: None,
@@ -180,7 +201,15 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
             },
         ),
         (
-            "server/terrain_batch".to_string(),
+            "drone/keyframes".to_string(),
+            StreamSummary {
+                messages: drone.keyframe_messages,
+                bytes: drone.keyframe_bytes,
+                resends: drone.keyframe_resends,
+            },
+        ),
+        (
+            "server/map_batch".to_string(),
             StreamSummary {
                 messages: server.batches_published,
                 bytes: 0,
@@ -188,12 +217,112 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
             },
         ),
     ];
+    let mapping = grade_mapping(&server.mapping, &drone.keyframe_truth);
     Ok(walker_agent::finish(
         &run,
         &scenario,
         network,
+        Some(mapping),
         opts.out.as_deref(),
     )?)
+}
+
+/// One of a team's programs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Server,
+    Drone,
+    Walker,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Server, Role::Drone, Role::Walker];
+
+    /// The program's file name in the target directory.
+    pub fn binary(self) -> &'static str {
+        match self {
+            Role::Server => "map-server",
+            Role::Drone => "drone-agent",
+            Role::Walker => "walker-agent",
+        }
+    }
+
+    /// A short name (`server`, `drone`, `walker`), e.g. for log prefixes and namespaces.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Server => "server",
+            Role::Drone => "drone",
+            Role::Walker => "walker",
+        }
+    }
+}
+
+/// The flags of `role` for the mission `opts` on simulated time starting at
+/// `epoch_unix_s`: the server listens on `endpoint`, the robots connect to it.
+pub fn program_args(
+    role: Role,
+    opts: &MissionOptions,
+    epoch_unix_s: f64,
+    endpoint: &str,
+) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "--team",
+        "mission",
+        "--rate",
+        &opts.rate.to_string(),
+        "--epoch-unix-s",
+        &epoch_unix_s.to_string(),
+        "--scenario",
+        &opts.scenario,
+        "--seed",
+        &opts.seed.to_string(),
+        if role == Role::Server {
+            "--listen"
+        } else {
+            "--connect"
+        },
+        endpoint,
+    ]
+    .map(String::from)
+    .into();
+    if role == Role::Drone {
+        args.extend(["--poses", opts.poses.as_str()].map(String::from));
+    }
+    if role == Role::Server && !opts.prune {
+        args.extend(["--prune", "off"].map(String::from));
+    }
+    if role == Role::Walker {
+        let planner = match opts.planner {
+            PlannerKind::RrtStar => "rrt-star",
+            PlannerKind::StraightLine => "straight-line",
+        };
+        let on_off = |on: bool| if on { "on" } else { "off" };
+        args.extend(
+            [
+                "--mode",
+                opts.mode.as_str(),
+                "--walker-laser",
+                on_off(opts.walker_laser),
+                "--planner",
+                planner,
+                "--poses",
+                opts.poses.as_str(),
+                "--localization",
+                on_off(opts.localization),
+            ]
+            .map(String::from),
+        );
+        if let Some(out) = &opts.out {
+            args.push("--out".into());
+            args.push(out.display().to_string());
+        }
+    }
+    args
+}
+
+/// Now as UNIX seconds, the epoch of a team's shared simulated time.
+pub fn unix_now_s() -> anyhow::Result<f64> {
+    Ok(SystemTime::now().duration_since(UNIX_EPOCH)?.as_secs_f64())
 }
 
 /// The three programs of a team, started as separate processes.
@@ -206,52 +335,18 @@ pub struct TeamProcesses {
 /// Starts `map-server`, `drone-agent` and `walker-agent` from `bin_dir`, sharing one
 /// simulated epoch, and waits for the walker; the other two are then stopped.
 pub fn run_as_processes(opts: &MissionOptions, bin_dir: &Path) -> anyhow::Result<ExitStatus> {
-    let port = free_port()?;
-    let epoch = SystemTime::now().duration_since(UNIX_EPOCH)?.as_secs_f64();
-    let common = |cmd: &mut Command| {
-        cmd.args([
-            "--team",
-            "mission",
-            "--rate",
-            &opts.rate.to_string(),
-            "--epoch-unix-s",
-            &epoch.to_string(),
-        ])
-        .args([
-            "--scenario",
-            &opts.scenario,
-            "--seed",
-            &opts.seed.to_string(),
-        ]);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let epoch = unix_now_s()?;
+    let start = |role: Role| {
+        Command::new(bin_dir.join(role.binary()))
+            .args(program_args(role, opts, epoch, &endpoint))
+            .spawn()
+            .with_context(|| format!("starting {}", role.binary()))
     };
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut server = Command::new(bin_dir.join("map-server"));
-    common(&mut server);
-    server.args(["--listen", &endpoint]);
-    let mut drone = Command::new(bin_dir.join("drone-agent"));
-    common(&mut drone);
-    drone.args(["--connect", &endpoint]);
-    let mut walker = Command::new(bin_dir.join("walker-agent"));
-    common(&mut walker);
-    walker.args(["--connect", &endpoint, "--mode", opts.mode.as_str()]);
-    walker.args([
-        "--walker-laser",
-        if opts.walker_laser { "on" } else { "off" },
-    ]);
-    walker.args([
-        "--planner",
-        match opts.planner {
-            PlannerKind::RrtStar => "rrt-star",
-            PlannerKind::StraightLine => "straight-line",
-        },
-    ]);
-    if let Some(out) = &opts.out {
-        walker.arg("--out").arg(out);
-    }
     let mut team = TeamProcesses {
-        server: server.spawn().context("starting map-server")?,
-        drone: drone.spawn().context("starting drone-agent")?,
-        walker: walker.spawn().context("starting walker-agent")?,
+        server: start(Role::Server)?,
+        drone: start(Role::Drone)?,
+        walker: start(Role::Walker)?,
     };
     let status = team.walker.wait().context("waiting for walker-agent")?;
     for child in [&mut team.drone, &mut team.server] {
@@ -259,4 +354,190 @@ pub fn run_as_processes(opts: &MissionOptions, bin_dir: &Path) -> anyhow::Result
         let _ = child.wait();
     }
     Ok(status)
+}
+
+/// A program started by a test: its stderr is echoed line by line with a prefix (so a
+/// failing test shows every program's log) and kept for [`Program::wait_for_log`]; its
+/// stdout (the summary JSON the programs print) is kept. Killed when dropped.
+pub struct Program {
+    name: String,
+    child: Child,
+    log: Arc<Mutex<Vec<String>>>,
+    stdout: Arc<Mutex<String>>,
+    pumps: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Program {
+    /// Spawns `cmd` with piped output; `name` prefixes its log lines.
+    pub fn spawn(name: &str, cmd: &mut Command) -> anyhow::Result<Self> {
+        let mut child = cmd
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let stdout = Arc::new(Mutex::new(String::new()));
+        let mut pumps = Vec::new();
+        if let Some(err) = child.stderr.take() {
+            let (log, prefix) = (log.clone(), name.to_owned());
+            pumps.push(std::thread::spawn(move || {
+                for line in BufReader::new(err).lines().map_while(Result::ok) {
+                    eprintln!("[{prefix}] {line}");
+                    lock(&log).push(line);
+                }
+            }));
+        }
+        if let Some(out) = child.stdout.take() {
+            let stdout = stdout.clone();
+            pumps.push(std::thread::spawn(move || {
+                for line in BufReader::new(out).lines().map_while(Result::ok) {
+                    let mut text = lock(&stdout);
+                    text.push_str(&line);
+                    text.push('\n');
+                }
+            }));
+        }
+        Ok(Self {
+            name: name.to_owned(),
+            child,
+            log,
+            stdout,
+            pumps,
+        })
+    }
+
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Waits until a log line contains `needle`; an error after `timeout` or when the
+    /// program exits first.
+    pub fn wait_for_log(&mut self, needle: &str, timeout: Duration) -> anyhow::Result<()> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if lock(&self.log).iter().any(|l| l.contains(needle)) {
+                return Ok(());
+            }
+            if let Some(status) = self.child.try_wait()? {
+                anyhow::bail!("{} exited ({status}) before logging `{needle}`", self.name);
+            }
+            if Instant::now() >= deadline {
+                anyhow::bail!("{} did not log `{needle}` within {timeout:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Log lines so far that contain `needle`.
+    pub fn log_count(&self, needle: &str) -> usize {
+        lock(&self.log)
+            .iter()
+            .filter(|l| l.contains(needle))
+            .count()
+    }
+
+    /// Waits for the program to exit; an error (and the program killed) after `timeout`.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                self.join_pumps();
+                return Ok(status);
+            }
+            if Instant::now() >= deadline {
+                self.kill();
+                anyhow::bail!("{} still running after {timeout:?}: killed", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// SIGKILL, as a crash would end it.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.join_pumps();
+    }
+
+    /// SIGINT, the programs' orderly stop (the map-server then prints its summary).
+    pub fn interrupt(&self) -> anyhow::Result<()> {
+        let status = Command::new("kill")
+            .args(["-INT", &self.id().to_string()])
+            .status()
+            .context("running kill")?;
+        anyhow::ensure!(status.success(), "kill -INT {} failed", self.id());
+        Ok(())
+    }
+
+    fn join_pumps(&mut self) {
+        for pump in self.pumps.drain(..) {
+            let _ = pump.join();
+        }
+    }
+
+    /// The last JSON line the program printed on stdout, parsed (after it exited).
+    pub fn summary<T: serde::de::DeserializeOwned>(&self) -> anyhow::Result<T> {
+        let text = lock(&self.stdout).clone();
+        let line = text
+            .lines()
+            .rev()
+            .find(|l| l.trim_start().starts_with('{'))
+            .with_context(|| format!("{} printed no summary", self.name))?;
+        serde_json::from_str(line).with_context(|| format!("{}'s summary: {line}", self.name))
+    }
+}
+
+impl Drop for Program {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            self.kill();
+        }
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Grades the map-server's landmark back end against the drone's true keyframe poses:
+/// absolute trajectory error of the keyframe positions before bundle adjustment (the
+/// drone's odometry) and after it. The map frame is the drone's odometry frame, which
+/// starts at the drone's true take-off pose, so no alignment is needed.
+pub fn grade_mapping(
+    server: &map_server::landmarks::MappingSummary,
+    truth: &[drone_agent::drone::KeyframeTruth],
+) -> walker_agent::report::MappingReport {
+    let rms = |pairs: &mut dyn Iterator<Item = ([f64; 3], [f64; 3])>| {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (a, b) in pairs {
+            sum += (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>();
+            n += 1;
+        }
+        (n > 0).then(|| (sum / n as f64).sqrt())
+    };
+    let by_index: std::collections::HashMap<u64, &drone_agent::drone::KeyframeTruth> =
+        truth.iter().map(|k| (k.index, k)).collect();
+    let before = rms(&mut truth
+        .iter()
+        .map(|k| (k.odom_from_camera_xyz_m, k.world_from_camera_xyz_m)));
+    let after = rms(&mut server
+        .keyframe_positions
+        .iter()
+        .filter(|(robot, _, _)| robot == "drone1")
+        .filter_map(|(_, index, p)| by_index.get(index).map(|k| (*p, k.world_from_camera_xyz_m))));
+    walker_agent::report::MappingReport {
+        drone_ate_before_ba_m: before,
+        drone_ate_after_ba_m: after,
+        landmarks_before_prune: server.landmarks_before_prune,
+        landmarks_served: server.landmarks_served,
+        ba_final_rms_px: server.ba_final_rms_px,
+        merge_inliers: server
+            .merge_inliers
+            .iter()
+            .map(|(_, n)| *n as u64)
+            .collect(),
+    }
 }

@@ -160,6 +160,7 @@ impl Camera {
     }
 
     #[inline]
+    #[allow(clippy::wrong_self_convention)]
     fn to_pixel(&self, xd: Vector2<f64>) -> Point2<f64> {
         let k = &self.intrinsics;
         Point2::new(k.fx_px * xd.x + k.cx_px, k.fy_px * xd.y + k.cy_px)

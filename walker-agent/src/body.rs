@@ -1,10 +1,16 @@
-//! The walker's body in the embedded simulator: the walking base, its rotating laser and
-//! the world they live in. Ground truth stays in here; the onboard loop sees laser points,
-//! a pose through [`crate::pose::PoseSource`], and the judge's verdict for scoring.
+//! The walker's body in the embedded simulator: the walking base, its sensors (rotating
+//! laser, camera over the world's landmarks, IMU, leg kinematics of a trot) and the world
+//! they live in. Ground truth stays in here; the onboard loop sees only sensor data, and
+//! the judge's verdict and true pose for scoring.
 
+use estimation::{ImuSample, LegKinematics};
 use nalgebra::{Isometry3, Point2};
 use rand_chacha::ChaCha8Rng;
+use sim::gait::Gait;
+use sim::imu::{ImuSimulator, MotionDifferentiator};
+use sim::landmarks::LandmarkField;
 use sim::scenario::{EventAction, Solid, TimedEvent};
+use sim::vision_sensor::VisionSensor;
 use sim::{RotatingLaser, Scenario, TruthCriteria, TruthMap, WalkingBase, World};
 
 use crate::config::WalkerConfig;
@@ -40,14 +46,38 @@ pub struct SimulatedWalker {
     truth: TruthMap,
     events: Vec<TimedEvent>,
     next_event: usize,
+    proprioception: Proprioception,
+    camera: VisionSensor,
+    camera_mount: Isometry3<f64>,
+    landmarks: LandmarkField,
+    landmark_seed: u64,
+}
+
+/// The IMU and the legs, fed with the true motion at the estimator's rate.
+struct Proprioception {
+    motion: MotionDifferentiator,
+    imu: ImuSimulator,
+    gait: Gait,
 }
 
 impl SimulatedWalker {
-    pub fn new(scenario: &Scenario, _config: &WalkerConfig) -> Result<Self, sim::WorldError> {
+    /// The landmarks are the scenario's for `config.seed`, the same the drone sees.
+    pub fn new(scenario: &Scenario, config: &WalkerConfig) -> Result<Self, sim::WorldError> {
         let world = World::new(scenario)?;
         let base = WalkingBase::from_scenario(&world, scenario);
         let truth = TruthMap::new(&world, &scenario.map_geometry(), TruthCriteria::default());
+        let seed = config.seed;
+        let proprioception = Proprioception {
+            motion: MotionDifferentiator::new(),
+            imu: ImuSimulator::new(Default::default(), Isometry3::identity(), seed ^ 0x1f0),
+            gait: Gait::new(Default::default(), seed ^ 0x9a17),
+        };
         Ok(Self {
+            landmarks: LandmarkField::generate(&world, scenario, seed),
+            landmark_seed: seed,
+            proprioception,
+            camera: VisionSensor::default(),
+            camera_mount: sim::vision_sensor::walker_camera_mount(),
             base,
             laser: RotatingLaser::default(),
             laser_mount: sim::walker_laser_mount(),
@@ -77,6 +107,41 @@ impl SimulatedWalker {
         self.laser_mount
     }
 
+    /// `body_from_camera` (a calibration the walker knows).
+    pub fn camera_mount(&self) -> Isometry3<f64> {
+        self.camera_mount
+    }
+
+    pub fn camera(&self) -> &vision::Camera {
+        &self.camera.camera
+    }
+
+    /// The IMU sample completed by the motion up to `t_s` (one step behind: it needs the
+    /// next pose to difference) and the stance feet at `t_s`.
+    pub fn proprioception(&mut self, t_s: f64) -> (Option<ImuSample>, LegKinematics) {
+        let pose = self.base.pose_3d();
+        let p = &mut self.proprioception;
+        let imu = p
+            .motion
+            .push(t_s, pose)
+            .map(|motion| p.imu.measure(&motion));
+        let legs = p.gait.update(t_s, &pose, &self.world);
+        (imu, legs)
+    }
+
+    /// The keypoints of a camera frame taken now.
+    pub fn camera_keypoints(&self, rng: &mut ChaCha8Rng) -> Vec<vision::Keypoint> {
+        let world_from_camera = self.base.pose_3d() * self.camera_mount;
+        self.camera
+            .observe(&world_from_camera, &self.landmarks, &self.world, rng)
+            .into_iter()
+            .map(|o| vision::Keypoint {
+                pixel: o.pixel,
+                descriptor: o.descriptor,
+            })
+            .collect()
+    }
+
     /// Applies the scenario's events due by `mission_s` (seconds since the walker set
     /// off) and says what changed.
     pub fn advance_world_to(&mut self, mission_s: f64) -> Vec<WorldChange> {
@@ -92,6 +157,7 @@ impl SimulatedWalker {
         if !changes.is_empty() && self.world.advance_to(mission_s) {
             self.truth =
                 TruthMap::new(&self.world, self.truth.geometry(), TruthCriteria::default());
+            self.update_landmarks(&changes);
         }
         changes
     }
@@ -121,6 +187,24 @@ impl SimulatedWalker {
             fell,
             collided,
             clearance_m: self.truth.clearance_m(self.position()),
+        }
+    }
+}
+
+impl SimulatedWalker {
+    /// Texture on solids put down or taken away by events.
+    fn update_landmarks(&mut self, changes: &[WorldChange]) {
+        for change in changes {
+            match change {
+                WorldChange::Added { id, .. } => {
+                    if let Some(solid) = self.world.solids().find(|s| s.id.as_deref() == Some(id)) {
+                        let solid = solid.clone();
+                        self.landmarks
+                            .add_solid(&solid, &self.world, self.landmark_seed ^ 0xadd);
+                    }
+                }
+                WorldChange::Removed { id } => self.landmarks.remove_solid(id),
+            }
         }
     }
 }

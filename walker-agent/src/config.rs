@@ -4,7 +4,10 @@ use navigation::FollowerConfig;
 use serde::{Deserialize, Serialize};
 use terrain::TraversabilityParams;
 
+use crate::estimator::EstimatorConfig;
 use crate::navigator::NavigatorConfig;
+
+pub use link::cli::PoseSource;
 
 /// How the walker's start relates to the drone's flight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -25,12 +28,18 @@ impl Mode {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WalkerConfig {
     pub mode: Mode,
     pub seed: u64,
+    pub poses: PoseSource,
     pub control_period_s: f64,
+    /// Estimator steps per control period (4 × 100 Hz: the IMU's 400 Hz).
+    pub estimator_substeps: usize,
+    pub camera_period_s: f64,
+    #[serde(skip)]
+    pub estimator: EstimatorConfig,
     pub laser_period_s: f64,
     pub laser_enabled: bool,
     /// The walker stands still when its newest terrain is older than this.
@@ -52,7 +61,11 @@ impl Default for WalkerConfig {
         Self {
             mode: Mode::Concurrent,
             seed: 1,
+            poses: PoseSource::GroundTruth,
             control_period_s: 0.01,
+            estimator_substeps: 4,
+            camera_period_s: 0.2,
+            estimator: EstimatorConfig::default(),
             laser_period_s: 0.1,
             laser_enabled: true,
             max_map_age_s: 0.5,

@@ -9,10 +9,12 @@
 
 pub mod body;
 pub mod config;
+pub mod estimator;
 pub mod local_map;
 pub mod navigator;
 pub mod output;
 pub mod pose;
+pub mod pose_score;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
@@ -21,7 +23,7 @@ pub mod walker;
 
 use std::path::Path;
 
-pub use config::{Mode, WalkerConfig};
+pub use config::{Mode, PoseSource, WalkerConfig};
 pub use navigator::PlannerKind;
 pub use report::{MissionReport, StreamSummary};
 pub use runtime::{WalkerRun, WalkerRunConfig, run};
@@ -33,6 +35,7 @@ pub fn finish(
     run: &WalkerRun,
     scenario: &sim::Scenario,
     network: impl IntoIterator<Item = (String, StreamSummary)>,
+    mapping: Option<report::MappingReport>,
     out: Option<&Path>,
 ) -> anyhow::Result<MissionReport> {
     let walker = &run.walker;
@@ -42,6 +45,7 @@ pub fn finish(
         &walker.config().traversability,
     );
     let mut report = walker.report(scenario, &truth, run.wall_time_s);
+    report.mapping = mapping;
     report.walker.batches_fetched = run.batches_fetched;
     let patches = StreamSummary {
         messages: run.patches.messages,

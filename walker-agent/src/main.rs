@@ -1,21 +1,27 @@
 //! `walker-agent`: one walking robot of the team. Parses flags and runs
 //! [`walker_agent::run`]; with `--out` it writes the mission report and pictures and exits
 //! with the mission's status (0 success, 1 failure, 2 bad arguments or scenario).
+//! `walker-agent replay-legged DIR` instead replays a recorded quadruped log through the
+//! walker's EKF and prints the summary as JSON (0 on success, 2 on unreadable input).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use link::cli::{OnOff, TeamArgs};
-use walker_agent::{Mode, PlannerKind, WalkerConfig};
+use walker_agent::{Mode, PlannerKind, PoseSource, WalkerConfig};
 
 #[derive(Debug, Parser)]
 #[command(
     version,
-    about = "Tandem walker agent: maps with its laser, plans with RRT* and walks"
+    about = "Tandem walker agent: maps with its laser, plans with RRT* and walks",
+    args_conflicts_with_subcommands = true
 )]
 struct Args {
+    /// Without a subcommand the agent runs a mission.
+    #[command(subcommand)]
+    command: Option<Command>,
     #[command(flatten)]
     team: TeamArgs,
     #[arg(long, default_value = "walker1")]
@@ -35,13 +41,45 @@ struct Args {
     walker_laser: OnOff,
     #[arg(long, value_enum, default_value_t = PlannerKind::RrtStar)]
     planner: PlannerKind,
+    /// Where the pose comes from: the onboard estimator or the simulator's truth.
+    #[arg(long, value_enum, default_value_t = PoseSource::GroundTruth)]
+    poses: PoseSource,
+    /// Fuse map poses after the first (off: a control, IMU and legs alone).
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    localization: OnOff,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Replay `staircase_{imu,contacts}.csv` from DIR through the legged EKF and print
+    /// JSON (`final_position_m`, `path_length_m`, ...).
+    ReplayLegged { dir: PathBuf },
 }
 
 fn main() -> ExitCode {
     link::cli::init_logging();
     let args = Args::parse();
+    if let Some(Command::ReplayLegged { dir }) = &args.command {
+        return replay_legged(dir);
+    }
     let scenario = sim::Scenario::resolve(&args.scenario, args.seed);
     link::cli::exit_status(scenario, |scenario| walk(args, &scenario))
+}
+
+fn replay_legged(dir: &std::path::Path) -> ExitCode {
+    let printed = estimation::replay_dir(dir)
+        .map_err(anyhow::Error::from)
+        .and_then(|summary| Ok(serde_json::to_string(&summary)?));
+    match printed {
+        Ok(json) => {
+            println!("{json}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("replay-legged: {e}");
+            ExitCode::from(2)
+        }
+    }
 }
 
 #[tokio::main]
@@ -50,9 +88,11 @@ async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
         mode: args.mode,
         seed: args.seed,
         laser_enabled: args.walker_laser == OnOff::On,
+        poses: args.poses,
         ..Default::default()
     };
     walker.navigator.planner = args.planner;
+    walker.estimator.localization_enabled = args.localization == OnOff::On;
     let config = walker_agent::WalkerRunConfig {
         team: args.team.team_id()?,
         robot: protocol::RobotId::new(args.robot.clone())?,
@@ -63,7 +103,7 @@ async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
     let session = link::open_session(&args.team.link_config(link::Mode::Client)).await?;
     let (_stop, shutdown) = tokio::sync::watch::channel(false);
     let run = walker_agent::run(config, scenario, session, clock, shutdown).await?;
-    let report = walker_agent::finish(&run, scenario, [], args.out.as_deref())?;
+    let report = walker_agent::finish(&run, scenario, [], None, args.out.as_deref())?;
     println!("{}", serde_json::to_string(&report)?);
     Ok(report.success)
 }

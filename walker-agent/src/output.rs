@@ -20,12 +20,17 @@ pub struct RunArtifacts<'a> {
     pub recorder: &'a Recorder,
     pub start: Point2<f64>,
     pub drone_trajectory: Vec<[f64; 2]>,
+    /// Per camera frame: keypoints, matches, inliers (the paper's Fig. 9).
+    pub localization_log: &'a [crate::estimator::LocalizationRecord],
+    /// (t, true xy, estimated map-frame xy) of the walker every 0.1 s.
+    pub pose_track: &'a [crate::pose_score::TrackPoint],
 }
 
 const WALKED: [u8; 3] = [220, 30, 30];
 const FIRST_PLAN: [u8; 3] = [30, 90, 230];
 const LAST_PLAN: [u8; 3] = [250, 140, 0];
 const DRONE: [u8; 3] = [240, 240, 240];
+const ESTIMATED: [u8; 3] = [250, 250, 250];
 
 pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -49,7 +54,42 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
     }
     save(out, "traversability.png", traversability_figure(artifacts))?;
     save(out, "drone_trajectory.png", drone_figure(artifacts))?;
+    save(
+        out,
+        "walker_trajectory.png",
+        walker_trajectory_figure(artifacts),
+    )?;
+    let log = serde_json::to_string_pretty(artifacts.localization_log)?;
+    std::fs::write(out.join("localization_log.json"), log + "\n")
+        .context("writing localization_log.json")?;
     Ok(())
+}
+
+fn walker_trajectory_figure<'a>(a: &RunArtifacts<'a>) -> Figure<'a> {
+    let truth = a.pose_track.iter().map(|p| p.truth).collect();
+    let estimated = a.pose_track.iter().filter_map(|p| p.estimated).collect();
+    Figure {
+        title: "Walker: estimated (map frame) against true trajectory".into(),
+        raster: Some(raster(a.ground_truth_elevation)),
+        colormap: Colormap::Viridis,
+        value_range: None,
+        scale_label: "elevation [m]".into(),
+        polylines: vec![
+            Polyline {
+                points_m: truth,
+                colour: WALKED,
+                width_px: 2,
+                label: "true".into(),
+            },
+            Polyline {
+                points_m: estimated,
+                colour: ESTIMATED,
+                width_px: 1,
+                label: "estimated".into(),
+            },
+        ],
+        markers: markers(a),
+    }
 }
 
 fn save(out: &Path, name: &str, figure: Figure) -> anyhow::Result<()> {

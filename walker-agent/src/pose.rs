@@ -1,8 +1,6 @@
-//! The one seam through which the walker learns where it is.
-//!
-//! Today the estimate is the simulator's ground truth with a fixed covariance; the visual
-//! localization and the EKF will replace [`GroundTruthPose`] behind the same trait. Plans
-//! live in the map frame, control in the odometry frame; `map_from_odom` links them.
+//! The walker's pose as its estimator gives it. Plans live in the map frame, control in
+//! the odometry frame; `map_from_odom` links them and is the only thing a map correction
+//! moves.
 
 use nalgebra::{Isometry2, Isometry3, Point2, Vector2};
 use navigation::Pose2;
@@ -13,6 +11,12 @@ pub struct PoseEstimate {
     pub map_from_body: Isometry3<f64>,
     pub odom_from_body: Isometry3<f64>,
     pub covariance: [f64; 36],
+}
+
+/// The gravity-aligned planar part (x, y, yaw) of a pose.
+pub fn planar(iso: &Isometry3<f64>) -> Isometry2<f64> {
+    let t = iso.translation.vector;
+    Isometry2::new(Vector2::new(t.x, t.y), iso.rotation.euler_angles().2)
 }
 
 impl PoseEstimate {
@@ -32,49 +36,14 @@ impl PoseEstimate {
         }
     }
 
-    /// Planar `odom_from_map`, from the two body poses (gravity-aligned frames).
-    fn odom_from_map_2d(&self) -> Isometry2<f64> {
-        let planar = |iso: &Isometry3<f64>| {
-            let t = iso.translation.vector;
-            Isometry2::new(Vector2::new(t.x, t.y), iso.rotation.euler_angles().2)
-        };
-        planar(&self.odom_from_body) * planar(&self.map_from_body).inverse()
+    /// Planar `map_from_odom`, from the two body poses (gravity-aligned frames).
+    pub fn map_from_odom_2d(&self) -> Isometry2<f64> {
+        planar(&self.map_from_body) * planar(&self.odom_from_body).inverse()
     }
 
     /// Map-frame points in the odometry frame.
     pub fn map_to_odom(&self, points_in_map: &[Point2<f64>]) -> Vec<Point2<f64>> {
-        let odom_from_map = self.odom_from_map_2d();
+        let odom_from_map = self.map_from_odom_2d().inverse();
         points_in_map.iter().map(|p| odom_from_map * p).collect()
     }
-}
-
-/// Anything that tells the walker its pose at a time.
-pub trait PoseSource {
-    fn estimate(&self, body: &crate::body::SimulatedWalker, now_s: f64) -> PoseEstimate;
-}
-
-/// Ground truth as the estimate, with the odometry frame equal to the map frame.
-pub struct GroundTruthPose {
-    pub covariance: [f64; 36],
-}
-
-impl PoseSource for GroundTruthPose {
-    fn estimate(&self, body: &crate::body::SimulatedWalker, _now_s: f64) -> PoseEstimate {
-        let pose = body.map_from_body();
-        PoseEstimate {
-            map_from_body: pose,
-            odom_from_body: pose,
-            covariance: self.covariance,
-        }
-    }
-}
-
-/// Ground truth with 1 cm / 0.5° standard deviations on the diagonal.
-pub fn ground_truth_source() -> Box<dyn PoseSource + Send> {
-    let mut covariance = [0.0; 36];
-    let (position_var, angle_var) = (1e-4, (0.5f64.to_radians()).powi(2));
-    for i in 0..6 {
-        covariance[i * 7] = if i < 3 { position_var } else { angle_var };
-    }
-    Box::new(GroundTruthPose { covariance })
 }

@@ -19,6 +19,15 @@ pub struct MissionReport {
     pub wall_time_s: f64,
     pub walker: WalkerSummary,
     pub map: MapSummary,
+    /// Left out when the walker ran on ground-truth poses.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub localization: Option<LocalizationSummary>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub estimation: Option<EstimationSummary>,
+    /// The map-server's back end, graded against the drone's true keyframes; only known
+    /// to a harness that ran the map-server and the drone.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub mapping: Option<MappingReport>,
     pub events: Vec<MissionEvent>,
     /// Bytes and messages per stream, keyed by stream name (`drone/depth`, …).
     pub network: BTreeMap<String, StreamSummary>,
@@ -49,6 +58,48 @@ pub struct MapSummary {
     /// RMSE of measured heights against ground truth.
     pub elevation_rmse_m: f64,
     pub measured_cells: u64,
+}
+
+/// Visual localization of the walker's camera frames against the served map.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LocalizationSummary {
+    pub queries: u64,
+    pub successes: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub median_query_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p99_query_ms: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_rmse_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yaw_rmse_deg: Option<f64>,
+    /// Accepted poses more than 0.5 m from the truth.
+    pub wrong_poses: u64,
+}
+
+/// The EKF's map-frame estimate against the truth, and the control frame's smoothness.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct EstimationSummary {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_rmse_m: Option<f64>,
+    pub max_position_error_m: f64,
+    /// Largest step of the control-frame position between two 400 Hz steps.
+    pub max_control_jump_m: f64,
+}
+
+/// The landmark map the map-server built.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct MappingReport {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drone_ate_before_ba_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drone_ate_after_ba_m: Option<f64>,
+    pub landmarks_before_prune: u64,
+    pub landmarks_served: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ba_final_rms_px: Option<f64>,
+    /// Inliers of each trajectory merge (empty with one drone: its frame is the map's).
+    pub merge_inliers: Vec<u64>,
 }
 
 /// Something that happened, at simulated time `t_s`.

@@ -45,7 +45,7 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
 ) -> anyhow::Result<WalkerRun> {
     let started = Instant::now();
-    let mut walker = Walker::new(config.walker, scenario)?;
+    let mut walker = Walker::new(config.walker.clone(), scenario)?;
     let mut batches = subscribe_batches(&session, &config.team, 4096).await?;
     let mut follower = BatchFollower::new(
         session.clone(),
@@ -90,7 +90,9 @@ pub async fn run(
         }
         if now >= next_telemetry_s {
             next_telemetry_s = now + 0.2;
-            if let Err(e) = telemetry.publish(&walker.telemetry(&config.robot)).await {
+            if let Some(message) = walker.telemetry(&config.robot)
+                && let Err(e) = telemetry.publish(&message).await
+            {
                 warn!("telemetry not sent: {e}");
             }
         }
@@ -110,7 +112,7 @@ pub async fn run(
                     Ok(ready) => {
                         batches_fetched += (ready.len() as u32).saturating_sub(live);
                         for batch in &ready {
-                            walker.on_terrain_batch(batch);
+                            walker.on_map_batch(batch);
                         }
                     }
                     Err(e) => warn!("terrain batch catch-up failed (retrying on the next announce): {e}"),

@@ -1,20 +1,23 @@
-//! One walker, stepped in simulated time: laser mapping, traversability, planning,
-//! following and locomotion. No networking here: the runtime feeds server batches in and
-//! takes laser patches out, so the whole loop can be driven by a test.
+//! One walker, stepped in simulated time: state estimation (400 Hz), visual localization
+//! (5 Hz), laser mapping, traversability, planning, following and locomotion. No
+//! networking here: the runtime feeds server batches in and takes laser patches out, so
+//! the whole loop can be driven by a test.
 
-use nalgebra::{Isometry3, Point2};
-use navigation::{FollowStatus, PathFollower, Pose2, VelocityCommand};
-use protocol::TerrainBatch;
+use nalgebra::{Isometry2, Isometry3, Point2};
+use navigation::{FollowStatus, PathFollower, VelocityCommand};
+use protocol::MapBatch;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use terrain::{RangeNoiseModel, RangeScan};
 
 use crate::body::{SimulatedWalker, StepOutcome};
 use crate::config::WalkerConfig;
+use crate::estimator::OnboardEstimator;
 use crate::local_map::LocalTerrain;
 use crate::navigator::{Navigator, PlanDecision, planning_cost};
 use crate::output::RunArtifacts;
-use crate::pose::{PoseEstimate, PoseSource};
+use crate::pose::PoseEstimate;
+use crate::pose_score::PoseScore;
 use crate::recorder::Recorder;
 use crate::report::{MissionReport, WalkerSummary};
 use crate::scoring::GroundTruth;
@@ -22,7 +25,8 @@ use crate::scoring::GroundTruth;
 /// Where the walker is in its mission.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
-    /// Waiting for the map it needs to start (first batch, or the drone's full coverage).
+    /// Waiting for the map it needs to start (first batch, or the drone's full coverage)
+    /// and for a first localization in it.
     WaitingForMap,
     Walking,
     /// Standing still because its map is older than the bound.
@@ -42,7 +46,11 @@ pub enum Outcome {
 pub struct Walker {
     config: WalkerConfig,
     body: SimulatedWalker,
-    pose_source: Box<dyn PoseSource + Send>,
+    estimator: OnboardEstimator,
+    pose_score: PoseScore,
+    next_camera_s: f64,
+    /// `map_from_odom` (planar) the follower's path was expressed with.
+    path_map_from_odom: Option<Isometry2<f64>>,
     terrain: LocalTerrain,
     navigator: Navigator,
     follower: PathFollower,
@@ -63,7 +71,12 @@ impl Walker {
     pub fn new(config: WalkerConfig, scenario: &sim::Scenario) -> Result<Self, sim::WorldError> {
         let body = SimulatedWalker::new(scenario, &config)?;
         let geometry = scenario.map_geometry();
-        let pose_source = crate::pose::ground_truth_source();
+        let estimator = OnboardEstimator::new(
+            config.estimator.clone(),
+            *body.camera(),
+            body.camera_mount(),
+            0.0,
+        );
         let goal = Point2::from(scenario.walker.goal_xy_m);
         Ok(Self {
             terrain: LocalTerrain::new(
@@ -85,7 +98,10 @@ impl Walker {
             elevation_at_start: None,
             start: Point2::from(scenario.walker.start_xy_m),
             body,
-            pose_source,
+            estimator,
+            pose_score: PoseScore::default(),
+            next_camera_s: 0.0,
+            path_map_from_odom: None,
             config,
         })
     }
@@ -114,6 +130,13 @@ impl Walker {
     pub fn start_clock_at(&mut self, now_s: f64) {
         self.now_s = now_s;
         self.next_laser_s = now_s;
+        self.next_camera_s = now_s;
+        self.estimator = OnboardEstimator::new(
+            self.config.estimator.clone(),
+            *self.body.camera(),
+            self.body.camera_mount(),
+            now_s,
+        );
     }
 
     /// The laser cells measured since the last patch, as a patch for the server.
@@ -132,10 +155,10 @@ impl Walker {
         })
     }
 
-    /// The pose telemetry message of this walker.
-    pub fn telemetry(&self, robot: &protocol::RobotId) -> protocol::WalkerTelemetry {
-        let estimate = self.pose_source.estimate(&self.body, self.now_s);
-        protocol::WalkerTelemetry {
+    /// The pose telemetry message of this walker, once it knows where it is in the map.
+    pub fn telemetry(&self, robot: &protocol::RobotId) -> Option<protocol::WalkerTelemetry> {
+        let estimate = self.estimate()?;
+        Some(protocol::WalkerTelemetry {
             robot: robot.clone(),
             stamp_secs: self.now_s,
             pose: protocol::convert::pose_with_covariance(
@@ -143,7 +166,7 @@ impl Walker {
                 estimate.covariance,
             ),
             goal_reached: self.phase == Phase::Finished(Outcome::ReachedGoal),
-        }
+        })
     }
 
     /// One INFO line of where the mission stands.
@@ -162,7 +185,7 @@ impl Walker {
     }
 
     /// A server batch: fills cells this walker has not measured (paper IV-C).
-    pub fn on_terrain_batch(&mut self, batch: &TerrainBatch) {
+    pub fn on_map_batch(&mut self, batch: &MapBatch) {
         let geometry = *self.terrain.elevation().geometry();
         if protocol::convert::geometry(&batch.geometry) != geometry {
             tracing::warn!(
@@ -177,17 +200,21 @@ impl Walker {
         self.map_complete |= batch.complete;
         self.recorder
             .batch_applied(self.now_s, batch.batch.0, cells.len());
+        self.estimator.on_map_batch(batch);
     }
 
-    /// Advances the walker by one control period.
+    /// Advances the walker by one control period (the estimator by several steps).
     pub fn step(&mut self) {
         let dt = self.config.control_period_s;
+        let t0 = self.now_s;
         self.now_s += dt;
         if matches!(self.phase, Phase::Finished(_)) {
             return;
         }
+        self.camera_frame();
         if self.phase == Phase::WaitingForMap {
             if !self.may_start() {
+                self.move_body(VelocityCommand::default(), t0, dt);
                 return;
             }
             self.phase = Phase::Walking;
@@ -199,10 +226,13 @@ impl Walker {
         for added in self.body.advance_world_to(mission_s) {
             self.recorder.obstacle_event(self.now_s, added);
         }
-        let estimate = self.pose_source.estimate(&self.body, self.now_s);
+        let Some(estimate) = self.estimate() else {
+            self.move_body(VelocityCommand::default(), t0, dt);
+            return;
+        };
         self.sense(&estimate);
         let (command, status) = self.decide(&estimate);
-        let outcome = self.body.step(command, dt);
+        let outcome = self.move_body(command, t0, dt);
         self.recorder.record_step(self.now_s, &self.body, &outcome);
         if let Some(done) = self.outcome_after(&outcome, status) {
             self.finish(done);
@@ -214,11 +244,90 @@ impl Walker {
         self.walking_since_s.map_or(0.0, |t| self.now_s - t)
     }
 
+    /// The pose the walker acts on (see [`PoseSource`](crate::config::PoseSource)).
+    fn estimate(&self) -> Option<PoseEstimate> {
+        match self.config.poses {
+            crate::config::PoseSource::Estimated => self.estimator.estimate(),
+            crate::config::PoseSource::GroundTruth => {
+                let pose = self.body.map_from_body();
+                Some(PoseEstimate {
+                    map_from_body: pose,
+                    odom_from_body: pose,
+                    covariance: ground_truth_covariance(),
+                })
+            }
+        }
+    }
+
     fn may_start(&self) -> bool {
-        match self.config.mode {
+        let map = match self.config.mode {
             crate::config::Mode::Concurrent => self.batches_received > 0,
             crate::config::Mode::Sequential => self.map_complete,
+        };
+        map && self.estimate().is_some()
+    }
+
+    /// The body walks one control period under `command` while the estimator runs at
+    /// its own rate on the IMU and the legs; the judge's verdicts of all substeps count.
+    fn move_body(&mut self, command: VelocityCommand, t0: f64, dt: f64) -> StepOutcome {
+        let n = self.config.estimator_substeps.max(1);
+        let h = dt / n as f64;
+        let mut merged: Option<StepOutcome> = None;
+        let estimating = self.config.poses == crate::config::PoseSource::Estimated;
+        for k in 1..=n {
+            let outcome = self.body.step(command, h);
+            let t = t0 + h * k as f64;
+            if estimating {
+                let (imu, legs) = self.body.proprioception(t);
+                self.estimator.propagate(imu.as_ref(), &legs);
+                self.pose_score.on_step(
+                    t,
+                    self.estimator.estimate().as_ref(),
+                    &self.estimator.odom_from_body(),
+                    &self.body.map_from_body(),
+                );
+            }
+            let m = merged.get_or_insert(outcome);
+            m.fell |= outcome.fell;
+            m.collided |= outcome.collided;
+            m.clearance_m = m.clearance_m.min(outcome.clearance_m);
+            if outcome.fell || outcome.collided {
+                break;
+            }
         }
+        merged.unwrap_or(StepOutcome {
+            fell: false,
+            collided: false,
+            clearance_m: f64::INFINITY,
+        })
+    }
+
+    /// A camera frame at 5 Hz: localized against the served map, graded on the truth.
+    fn camera_frame(&mut self) {
+        let estimating = self.config.poses == crate::config::PoseSource::Estimated;
+        if !estimating || self.now_s + 1e-9 < self.next_camera_s {
+            return;
+        }
+        self.next_camera_s = self.now_s + self.config.camera_period_s;
+        let keypoints = self.body.camera_keypoints(&mut self.rng);
+        let record = self.estimator.on_camera_frame(self.now_s, &keypoints);
+        self.pose_score
+            .on_localization(&record, &self.body.map_from_body());
+    }
+
+    /// Keeps the follower's path on the map when a localization moved `map_from_odom`:
+    /// the plan moves in the control frame, the control-frame pose does not.
+    fn follow_map_corrections(&mut self, estimate: &PoseEstimate) {
+        let now = estimate.map_from_odom_2d();
+        if let Some(before) = self.path_map_from_odom {
+            let correction = now.inverse() * before;
+            if correction.translation.vector.norm() > 1e-6
+                || correction.rotation.angle().abs() > 1e-7
+            {
+                self.follower.transform_path(&correction);
+            }
+        }
+        self.path_map_from_odom = Some(now);
     }
 
     fn sense(&mut self, estimate: &PoseEstimate) {
@@ -256,6 +365,7 @@ impl Walker {
             return (VelocityCommand::default(), FollowStatus::NoPath);
         }
         self.phase = Phase::Walking;
+        self.follow_map_corrections(estimate);
         let robot = estimate.position_in_map();
         let changed = self.terrain.take_changed_rect();
         let Some(cost) = planning_cost(
@@ -321,13 +431,6 @@ impl Walker {
             .event(self.now_s, &format!("{outcome:?}").to_lowercase(), None);
     }
 
-    /// Planar pose of the body in the odometry frame, for telemetry.
-    pub fn telemetry_pose(&self) -> Pose2 {
-        self.pose_source
-            .estimate(&self.body, self.now_s)
-            .odom_pose2()
-    }
-
     /// Grades the run against ground truth (the world as it is now, events included).
     pub fn report(
         &self,
@@ -346,6 +449,13 @@ impl Walker {
         let mut controls = std::collections::BTreeMap::new();
         if !self.config.laser_enabled {
             controls.insert("walker_laser".into(), "off".into());
+        }
+        let estimated = self.config.poses == crate::config::PoseSource::Estimated;
+        if !estimated {
+            controls.insert("poses".into(), "ground-truth".into());
+        }
+        if !self.config.estimator.localization_enabled {
+            controls.insert("localization".into(), "off".into());
         }
         if self.config.navigator.planner == crate::navigator::PlannerKind::StraightLine {
             controls.insert("planner".into(), "straight-line".into());
@@ -374,6 +484,12 @@ impl Walker {
                 stopped_for_stale_map_s: 0.0,
             },
             map: truth.grade_map(self.terrain.elevation()),
+            localization: estimated.then(|| {
+                self.pose_score
+                    .localization(self.estimator.localization_log())
+            }),
+            estimation: estimated.then(|| self.pose_score.estimation()),
+            mapping: None,
             events: r.events().to_vec(),
             network: Default::default(),
             controls,
@@ -394,6 +510,8 @@ impl Walker {
             recorder: &self.recorder,
             start: self.start,
             drone_trajectory,
+            localization_log: self.estimator.localization_log(),
+            pose_track: &self.pose_score.track,
         }
     }
 
@@ -401,4 +519,17 @@ impl Walker {
     pub fn world(&self) -> &sim::World {
         self.body.world()
     }
+}
+
+/// 1 cm and 0.5° standard deviations: what a ground-truth pose claims.
+fn ground_truth_covariance() -> [f64; 36] {
+    let mut covariance = [0.0; 36];
+    for i in 0..6 {
+        covariance[i * 7] = if i < 3 {
+            1e-4
+        } else {
+            0.5f64.to_radians().powi(2)
+        };
+    }
+    covariance
 }

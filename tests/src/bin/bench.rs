@@ -200,6 +200,105 @@ fn ray_casting(
     Ok(())
 }
 
+/// One no-prior localization query (index look-up of every keypoint, RANSAC P3P,
+/// refinement) against a 10,000-landmark map, against brute-force descriptor matching.
+fn localization(figures: &mut BTreeMap<String, f64>) -> anyhow::Result<()> {
+    let problem = vision::synthetic::LocalizationProblem::generate(7, 10_000, 400);
+    let localizer = vision::Localizer::new(problem.scene.landmarks.clone());
+    let params = vision::LocalizationParams::default();
+    let views: Vec<_> = (0..50)
+        .map(|i| problem.scene.view(&problem.camera, 100 + i, 400))
+        .collect();
+    let mut times: Vec<f64> = Vec::new();
+    let mut localized = 0;
+    for _ in 0..3 {
+        for view in &views {
+            let t = Instant::now();
+            localized += usize::from(
+                localizer
+                    .localize(&problem.camera, &view.keypoints, &params)
+                    .is_ok(),
+            );
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    figures.insert(
+        "localization_query_median_ms".into(),
+        times[times.len() / 2] * 1e3,
+    );
+    figures.insert(
+        "localization_success_fraction".into(),
+        localized as f64 / times.len() as f64,
+    );
+    let descriptors: Vec<vision::Descriptor> = problem
+        .scene
+        .landmarks
+        .iter()
+        .map(|l| l.descriptor)
+        .collect();
+    let brute = median_s(3, || {
+        for k in &views[0].keypoints {
+            std::hint::black_box(vision::index::brute_force_nearest_two(
+                &descriptors,
+                &k.descriptor,
+                params.max_hamming,
+            ));
+        }
+    });
+    figures.insert("localization_brute_force_matching_ms".into(), brute * 1e3);
+    Ok(())
+}
+
+/// The map-server's bundle adjuster on KITTI 00 (BAL): time to 0.33 px, one thread.
+fn bundle_adjustment(figures: &mut BTreeMap<String, f64>) -> anyhow::Result<()> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/ba/kitti00_left_bal.txt");
+    let bal = bundle::bal::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut problem = bal.to_problem()?;
+    let options = bundle::SolverOptions {
+        stop_at_rms_px: Some(0.33),
+        ..Default::default()
+    };
+    let summary = problem.solve(&options);
+    figures.insert("ba_kitti_initial_rms_px".into(), summary.initial_rms_px);
+    figures.insert("ba_kitti_final_rms_px".into(), summary.final_rms_px);
+    figures.insert("ba_kitti_seconds_to_0_33_px".into(), summary.seconds);
+    Ok(())
+}
+
+/// One EKF step: an IMU sample and a four-foot kinematics update.
+fn ekf_step(figures: &mut BTreeMap<String, f64>) {
+    use estimation::synthetic::{SyntheticConfig, generate};
+    let run = generate(&SyntheticConfig {
+        duration_s: 5.0,
+        duty: 1.0,
+        ..SyntheticConfig::default()
+    });
+    let t = &run.truth[0];
+    let start = estimation::NominalState {
+        position: t.imu_position,
+        velocity: t.imu_velocity,
+        orientation: t.imu_orientation,
+        accel_bias: nalgebra::Vector3::zeros(),
+        gyro_bias: nalgebra::Vector3::zeros(),
+        footholds: [nalgebra::Vector3::zeros(); 4],
+    };
+    let params = estimation::EkfParams {
+        body_from_imu: run.config.body_from_imu,
+        ..Default::default()
+    };
+    let steps = run.imu.len().min(run.kinematics.len());
+    let seconds = median_s(5, || {
+        let mut ekf = estimation::LeggedEkf::new(params.clone(), start, Default::default(), 0.0);
+        for k in 1..steps {
+            let _ = ekf.add_imu(&run.imu[k]);
+            let _ = std::hint::black_box(ekf.update_kinematics(&run.kinematics[k]));
+        }
+    });
+    figures.insert("ekf_step_us".into(), seconds * 1e6 / (steps - 1) as f64);
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
@@ -213,6 +312,9 @@ async fn main() -> anyhow::Result<()> {
     let traversability = traversability(&mut figures, &elevation);
     planning(&mut figures, &traversability)?;
     ray_casting(&mut figures, &scenario)?;
+    localization(&mut figures)?;
+    bundle_adjustment(&mut figures)?;
+    ekf_step(&mut figures);
     if !args.no_mission {
         let opts = tandem::MissionOptions {
             rate: 1000.0,

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use link::cli::OnOff;
 use tandem::{MissionError, MissionOptions};
-use walker_agent::{Mode, PlannerKind};
+use walker_agent::{Mode, PlannerKind, PoseSource};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -38,6 +38,16 @@ struct Args {
     /// Run the three components as separate processes instead of tasks of this one.
     #[arg(long)]
     processes: bool,
+    /// The walker's pose: `estimated` (EKF + visual localization, no prior) or the
+    /// simulator's `ground-truth`.
+    #[arg(long, value_enum, default_value_t = PoseSource::GroundTruth)]
+    poses: PoseSource,
+    /// `off` is a control: map poses after the first are not fused (IMU and legs alone).
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    localization: OnOff,
+    /// `off` is a control: the map-server serves every landmark.
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    prune: OnOff,
 }
 
 fn main() -> ExitCode {
@@ -52,6 +62,9 @@ fn main() -> ExitCode {
         planner: args.planner,
         rate: args.rate,
         garbage: false,
+        poses: args.poses,
+        localization: args.localization == OnOff::On,
+        prune: args.prune == OnOff::On,
     };
     if args.processes {
         return run_processes(&opts);

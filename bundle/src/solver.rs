@@ -1,0 +1,706 @@
+//! Levenberg-Marquardt with the Schur complement on the points.
+//!
+//! Each iteration linearizes every residual once (analytic Jacobians, IRLS weights for
+//! the robust loss), eliminates the 3x3 point blocks, factorizes the reduced camera
+//! system (skyline Cholesky in keyframe order: banded for a trajectory, dense at worst)
+//! and back-substitutes the points. The trust region follows Ceres' LM: damping
+//! `lambda * diag(J^T J)` with the diagonal clamped to `[1e-6, 1e32]`.
+
+use std::ops::AddAssign;
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, Vector2, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+use tracing::debug;
+
+use crate::geometry::{adjoint, retract, rotation_matrix, skew, so3_left_jacobian_inv};
+use crate::loss::RobustLoss;
+use crate::problem::{Problem, RelativePrior};
+use crate::projection::Projection;
+use crate::schur::{CB, CamMat, CamPt, CamVec, Normal, Reduced};
+
+const MIN_DIAGONAL: f64 = 1e-6;
+const MAX_DIAGONAL: f64 = 1e32;
+const MAX_LAMBDA: f64 = 1e16;
+
+/// Stopping rules and the robust loss; the defaults are Ceres' defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolverOptions {
+    pub max_iterations: usize,
+    pub loss: RobustLoss,
+    /// Stop when an accepted step lowers the cost by less than this fraction.
+    pub function_tolerance: f64,
+    /// Stop when the largest gradient entry falls below this.
+    pub gradient_tolerance: f64,
+    /// Stop when the step is this small relative to the parameters.
+    pub parameter_tolerance: f64,
+    /// Initial damping (Ceres: the inverse of its initial trust-region radius).
+    pub initial_lambda: f64,
+    /// Stop as soon as the plain RMS reprojection error reaches this (benchmarks).
+    pub stop_at_rms_px: Option<f64>,
+}
+
+impl Default for SolverOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 100,
+            loss: RobustLoss::None,
+            function_tolerance: 1e-6,
+            gradient_tolerance: 1e-10,
+            parameter_tolerance: 1e-8,
+            initial_lambda: 1e-4,
+            stop_at_rms_px: None,
+        }
+    }
+}
+
+/// Why the solver stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Termination {
+    FunctionTolerance,
+    GradientTolerance,
+    ParameterTolerance,
+    TargetRms,
+    MaxIterations,
+    /// The damping grew without finding a step that lowers the cost.
+    NoProgress,
+    /// Nothing to optimize.
+    Empty,
+}
+
+/// Outcome of a solve. RMS values are the plain (non-robust) reprojection errors.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub initial_rms_px: f64,
+    pub final_rms_px: f64,
+    /// `0.5 * sum rho(|r / sigma|^2)` plus the prior terms.
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    /// LM iterations, successful and rejected.
+    pub iterations: usize,
+    pub successful_steps: usize,
+    pub seconds: f64,
+    pub converged: bool,
+    pub termination: Termination,
+}
+
+impl<C: Projection> Problem<C> {
+    /// Optimizes the free poses, their intrinsics (if the model has any) and the points.
+    pub fn solve(&mut self, options: &SolverOptions) -> Summary {
+        let start = Instant::now();
+        let mut solver = Solver::new(self, options);
+        let mut summary = solver.run();
+        let state = solver.state;
+        state.write_back(self);
+        summary.seconds = start.elapsed().as_secs_f64();
+        summary
+    }
+}
+
+/// Parameters being optimized.
+#[derive(Clone)]
+struct State<C> {
+    poses: Vec<Isometry3<f64>>,
+    cameras: Vec<C>,
+    points: Vec<Point3<f64>>,
+}
+
+impl<C: Projection> State<C> {
+    fn write_back(self, problem: &mut Problem<C>) {
+        for (block, (pose, camera)) in problem
+            .poses
+            .iter_mut()
+            .zip(self.poses.into_iter().zip(self.cameras))
+        {
+            block.camera_from_world = pose;
+            block.camera = camera;
+        }
+        problem.points = self.points;
+    }
+}
+
+/// Cost and plain pixel error of a state.
+#[derive(Debug, Clone, Copy, Default)]
+struct Evaluation {
+    cost: f64,
+    squared_px: f64,
+    valid: usize,
+    invalid: usize,
+}
+
+impl Evaluation {
+    fn rms(&self) -> f64 {
+        if self.valid == 0 {
+            0.0
+        } else {
+            (self.squared_px / self.valid as f64).sqrt()
+        }
+    }
+}
+
+/// The normal equations at one state, kept while the damping changes.
+struct Linearization {
+    eval: Evaluation,
+    u: Vec<CamMat>,
+    gc: Vec<CamVec>,
+    v: Vec<Matrix3<f64>>,
+    gp: Vec<Vector3<f64>>,
+    w: Vec<CamPt>,
+    /// Prior cross blocks (row slot > column slot), by prior.
+    cross: Vec<Option<CamMat>>,
+}
+
+struct Solver<'a, C: Projection> {
+    problem: &'a Problem<C>,
+    options: SolverOptions,
+    dim: usize,
+    slot: Vec<Option<usize>>,
+    n_free: usize,
+    reduced: Reduced,
+    state: State<C>,
+}
+
+impl<'a, C: Projection> Solver<'a, C> {
+    fn new(problem: &'a Problem<C>, options: &SolverOptions) -> Self {
+        let dim = 6 + C::INTRINSICS.min(CB - 6);
+        let mut slot = vec![None; problem.poses.len()];
+        let mut n_free = 0;
+        for (s, pose) in slot.iter_mut().zip(&problem.poses) {
+            if !pose.fixed {
+                *s = Some(n_free);
+                n_free += 1;
+            }
+        }
+        let reduced = Reduced::new(problem, &slot, n_free, dim);
+        debug!(
+            free_poses = n_free,
+            profile = reduced.profile(),
+            "reduced camera system"
+        );
+        let state = State {
+            poses: problem.poses.iter().map(|p| p.camera_from_world).collect(),
+            cameras: problem.poses.iter().map(|p| p.camera.clone()).collect(),
+            points: problem.points.clone(),
+        };
+        Self {
+            problem,
+            options: *options,
+            dim,
+            slot,
+            n_free,
+            reduced,
+            state,
+        }
+    }
+
+    fn run(&mut self) -> Summary {
+        let mut lin = self.linearize();
+        let initial = lin.eval;
+        let mut summary = Summary {
+            initial_rms_px: initial.rms(),
+            final_rms_px: initial.rms(),
+            initial_cost: initial.cost,
+            final_cost: initial.cost,
+            iterations: 0,
+            successful_steps: 0,
+            seconds: 0.0,
+            converged: false,
+            termination: Termination::Empty,
+        };
+        if self.problem.observations.is_empty() && self.problem.priors.is_empty() {
+            summary.converged = true;
+            return summary;
+        }
+        let mut lambda = self.options.initial_lambda;
+        let mut nu = 2.0;
+        let termination = loop {
+            if self
+                .options
+                .stop_at_rms_px
+                .is_some_and(|t| lin.eval.rms() <= t)
+            {
+                break Termination::TargetRms;
+            }
+            if summary.iterations >= self.options.max_iterations {
+                break Termination::MaxIterations;
+            }
+            if self.gradient_norm(&lin) <= self.options.gradient_tolerance {
+                break Termination::GradientTolerance;
+            }
+            summary.iterations += 1;
+            let Some(step) = self.compute_step(&lin, lambda) else {
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > MAX_LAMBDA {
+                    break Termination::NoProgress;
+                }
+                continue;
+            };
+            if step.norm
+                <= self.options.parameter_tolerance
+                    * (self.state_norm() + self.options.parameter_tolerance)
+            {
+                break Termination::ParameterTolerance;
+            }
+            let candidate = self.apply(&step);
+            let eval = self.evaluate(&candidate);
+            let actual = lin.eval.cost - eval.cost;
+            let rho = actual / step.model_decrease;
+            let valid = eval.invalid <= lin.eval.invalid && eval.cost.is_finite();
+            debug!(
+                iteration = summary.iterations,
+                cost = eval.cost,
+                rho,
+                lambda,
+                "lm step"
+            );
+            if valid && step.model_decrease > 0.0 && rho > 1e-3 {
+                self.state = candidate;
+                summary.successful_steps += 1;
+                lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                nu = 2.0;
+                let relative = actual / lin.eval.cost.max(f64::MIN_POSITIVE);
+                lin = self.linearize();
+                if relative <= self.options.function_tolerance {
+                    break Termination::FunctionTolerance;
+                }
+            } else {
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > MAX_LAMBDA {
+                    break Termination::NoProgress;
+                }
+            }
+        };
+        summary.final_rms_px = lin.eval.rms();
+        summary.final_cost = lin.eval.cost;
+        summary.termination = termination;
+        summary.converged = !matches!(
+            termination,
+            Termination::MaxIterations | Termination::NoProgress
+        );
+        summary
+    }
+
+    fn gradient_norm(&self, lin: &Linearization) -> f64 {
+        let cams = lin.gc.iter().map(|g| g.rows(0, self.dim).amax());
+        let pts = lin.gp.iter().map(|g| g.amax());
+        cams.chain(pts).fold(0.0, f64::max)
+    }
+
+    fn state_norm(&self) -> f64 {
+        let poses: f64 = self
+            .state
+            .poses
+            .iter()
+            .map(|p| p.translation.vector.norm_squared() + p.rotation.scaled_axis().norm_squared())
+            .sum();
+        let points: f64 = self
+            .state
+            .points
+            .iter()
+            .map(|p| p.coords.norm_squared())
+            .sum();
+        (poses + points).sqrt()
+    }
+
+    fn evaluate(&self, state: &State<C>) -> Evaluation {
+        let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+        let mut eval = Evaluation::default();
+        for o in &self.problem.observations {
+            let p = rotations[o.pose] * state.points[o.point].coords
+                + state.poses[o.pose].translation.vector;
+            match state.cameras[o.pose].project(&p) {
+                Some(px) => {
+                    let e = px - o.pixel;
+                    let s = e.norm_squared() * o.inv_sigma * o.inv_sigma;
+                    eval.cost += 0.5 * self.options.loss.evaluate(s).0;
+                    eval.squared_px += e.norm_squared();
+                    eval.valid += 1;
+                }
+                None => eval.invalid += 1,
+            }
+        }
+        for prior in &self.problem.priors {
+            let r = prior_residual(
+                &state.poses[prior.a],
+                &state.poses[prior.b],
+                &prior.a_from_b,
+            );
+            eval.cost += 0.5 * r.dot(&(prior.information * r));
+        }
+        eval
+    }
+
+    fn linearize(&self) -> Linearization {
+        let problem = self.problem;
+        let state = &self.state;
+        let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+        let mut lin = Linearization {
+            eval: Evaluation::default(),
+            u: vec![CamMat::zeros(); self.n_free],
+            gc: vec![CamVec::zeros(); self.n_free],
+            v: vec![Matrix3::zeros(); problem.points.len()],
+            gp: vec![Vector3::zeros(); problem.points.len()],
+            w: vec![CamPt::zeros(); problem.observations.len()],
+            cross: Vec::with_capacity(problem.priors.len()),
+        };
+        for (k, o) in problem.observations.iter().enumerate() {
+            let x = state.points[o.point].coords;
+            let Some(lr) = reprojection(
+                &rotations[o.pose],
+                &state.poses[o.pose].translation.vector,
+                &state.cameras[o.pose],
+                &x,
+                &o.pixel,
+                o.inv_sigma,
+            ) else {
+                lin.eval.invalid += 1;
+                continue;
+            };
+            let s = lr.residual.norm_squared();
+            let (rho, weight) = self.options.loss.evaluate(s);
+            lin.eval.cost += 0.5 * rho;
+            lin.eval.squared_px += s / (o.inv_sigma * o.inv_sigma);
+            lin.eval.valid += 1;
+            let jp_w = lr.d_point.transpose() * weight;
+            lin.v[o.point] += jp_w * lr.d_point;
+            lin.gp[o.point] += jp_w * lr.residual;
+            if let Some(s) = self.slot[o.pose] {
+                let jc_w = lr.d_camera.transpose() * weight;
+                lin.u[s] += jc_w * lr.d_camera;
+                lin.gc[s] += jc_w * lr.residual;
+                lin.w[k] = jc_w * lr.d_point;
+            }
+        }
+        for prior in &problem.priors {
+            self.linearize_prior(prior, &mut lin);
+        }
+        lin
+    }
+
+    fn linearize_prior(&self, prior: &RelativePrior, lin: &mut Linearization) {
+        let (r, ja, jb) = prior_jacobians(
+            &self.state.poses[prior.a],
+            &self.state.poses[prior.b],
+            &prior.a_from_b,
+        );
+        let info = &prior.information;
+        lin.eval.cost += 0.5 * r.dot(&(info * r));
+        let (sa, sb) = (self.slot[prior.a], self.slot[prior.b]);
+        let mut add_diag = |s: usize, j: &Matrix6<f64>| {
+            let jt = j.transpose() * info;
+            let h = jt * j;
+            let g = jt * r;
+            lin.u[s].fixed_view_mut::<6, 6>(0, 0).add_assign(&h);
+            lin.gc[s].fixed_rows_mut::<6>(0).add_assign(&g);
+        };
+        if let Some(s) = sa {
+            add_diag(s, &ja);
+        }
+        if let Some(s) = sb {
+            add_diag(s, &jb);
+        }
+        let cross = match (sa, sb) {
+            (Some(sa), Some(sb)) => {
+                let hab = ja.transpose() * info * jb;
+                let mut block = CamMat::zeros();
+                let oriented = if sa > sb { hab } else { hab.transpose() };
+                block.fixed_view_mut::<6, 6>(0, 0).copy_from(&oriented);
+                Some(block)
+            }
+            _ => None,
+        };
+        lin.cross.push(cross);
+    }
+
+    /// Solves the damped normal equations by the Schur complement on the points;
+    /// `None` when the reduced system is not positive definite.
+    fn compute_step(&mut self, lin: &Linearization, lambda: f64) -> Option<Step> {
+        let damp = |x: f64| lambda * x.clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+        let eq = Normal {
+            u: &lin.u,
+            gc: &lin.gc,
+            v: &lin.v,
+            gp: &lin.gp,
+            w: &lin.w,
+            cross: &lin.cross,
+        };
+        let (cameras, v_inv) = self.reduced.solve(&eq, damp)?;
+        let points = v_inv
+            .iter()
+            .enumerate()
+            .map(|(j, inv)| {
+                let mut b = -lin.gp[j];
+                for &(k, s) in self.reduced.point_entries(j) {
+                    b -= lin.w[k].transpose() * cameras[s];
+                }
+                inv * b
+            })
+            .collect();
+        Some(self.finish_step(lin, lambda, cameras, points))
+    }
+
+    /// Step norm and the decrease the damped quadratic model predicts for it.
+    fn finish_step(
+        &self,
+        lin: &Linearization,
+        lambda: f64,
+        cameras: Vec<CamVec>,
+        points: Vec<Vector3<f64>>,
+    ) -> Step {
+        let d = self.dim;
+        let mut model = 0.0;
+        let mut norm2 = 0.0;
+        for (s, c) in cameras.iter().enumerate() {
+            for i in 0..d {
+                let dg = lambda * lin.u[s][(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+                model += c[i] * (dg * c[i] - lin.gc[s][i]);
+                norm2 += c[i] * c[i];
+            }
+        }
+        for (j, p) in points.iter().enumerate() {
+            for i in 0..3 {
+                let dg = lambda * lin.v[j][(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+                model += p[i] * (dg * p[i] - lin.gp[j][i]);
+                norm2 += p[i] * p[i];
+            }
+        }
+        Step {
+            cameras,
+            points,
+            model_decrease: 0.5 * model,
+            norm: norm2.sqrt(),
+        }
+    }
+
+    fn apply(&self, step: &Step) -> State<C> {
+        let mut next = self.state.clone();
+        for (pose, s) in self.slot.iter().enumerate() {
+            if let Some(s) = s {
+                let c = &step.cameras[*s];
+                next.poses[pose] = retract(&next.poses[pose], &c.fixed_rows::<6>(0).into_owned());
+                if C::INTRINSICS > 0 {
+                    next.cameras[pose].update_intrinsics(&c.fixed_rows::<3>(6).into_owned());
+                }
+            }
+        }
+        for (p, dp) in next.points.iter_mut().zip(&step.points) {
+            p.coords += dp;
+        }
+        next
+    }
+}
+
+struct Step {
+    cameras: Vec<CamVec>,
+    points: Vec<Vector3<f64>>,
+    model_decrease: f64,
+    norm: f64,
+}
+
+/// Whitened reprojection residual with its Jacobians in the camera block
+/// (pose tangent then intrinsics) and in the point.
+pub(crate) struct Reprojection {
+    pub residual: Vector2<f64>,
+    pub d_camera: SMatrix<f64, 2, CB>,
+    pub d_point: SMatrix<f64, 2, 3>,
+}
+
+#[inline]
+pub(crate) fn reprojection<C: Projection>(
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    camera: &C,
+    point: &Vector3<f64>,
+    pixel: &Vector2<f64>,
+    inv_sigma: f64,
+) -> Option<Reprojection> {
+    let p = rotation * point + translation;
+    let (px, dp, di) = camera.project_with_jacobians(&p)?;
+    let dp = dp * inv_sigma;
+    let mut d_camera = SMatrix::<f64, 2, CB>::zeros();
+    // d P / d(omega, v) = [-[P]x, I].
+    d_camera
+        .fixed_view_mut::<2, 3>(0, 0)
+        .copy_from(&(-dp * skew(&p)));
+    d_camera.fixed_view_mut::<2, 3>(0, 3).copy_from(&dp);
+    d_camera
+        .fixed_view_mut::<2, 3>(0, 6)
+        .copy_from(&(di * inv_sigma));
+    Some(Reprojection {
+        residual: (px - pixel) * inv_sigma,
+        d_camera,
+        d_point: dp * rotation,
+    })
+}
+
+/// Error of a relative-pose prior: `E = Z^-1 T_a T_b^-1` as (Log R_E, t_E).
+pub(crate) fn prior_residual(
+    a: &Isometry3<f64>,
+    b: &Isometry3<f64>,
+    a_from_b: &Isometry3<f64>,
+) -> Vector6<f64> {
+    let e = a_from_b.inverse() * a * b.inverse();
+    let phi = e.rotation.scaled_axis();
+    Vector6::new(
+        phi.x,
+        phi.y,
+        phi.z,
+        e.translation.x,
+        e.translation.y,
+        e.translation.z,
+    )
+}
+
+/// Prior residual with its Jacobians in the left perturbations of `a` and `b`.
+pub(crate) fn prior_jacobians(
+    a: &Isometry3<f64>,
+    b: &Isometry3<f64>,
+    a_from_b: &Isometry3<f64>,
+) -> (Vector6<f64>, Matrix6<f64>, Matrix6<f64>) {
+    let z_inv = a_from_b.inverse();
+    let e = z_inv * a * b.inverse();
+    let phi = e.rotation.scaled_axis();
+    let t = e.translation.vector;
+    // r = (Log R_E, t_E) under E <- [Exp(xi_w) | xi_v] E.
+    let mut d = Matrix6::zeros();
+    d.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&so3_left_jacobian_inv(&phi));
+    d.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-skew(&t)));
+    d.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&Matrix3::identity());
+    // E = Z^-1 Exp(da) T_a T_b^-1 = Exp(Ad(Z^-1) da) E;  E Exp(-db)... = Exp(-Ad(E) db) E.
+    let ja = d * adjoint(&z_inv);
+    let jb = -d * adjoint(&e);
+    let r = Vector6::new(phi.x, phi.y, phi.z, t.x, t.y, t.z);
+    (r, ja, jb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::projection::BalCamera;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn pose(rx: f64, ry: f64, rz: f64, x: f64, y: f64, z: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_scaled_axis(Vector3::new(rx, ry, rz)),
+        )
+    }
+
+    fn unit(i: usize, h: f64) -> Vector6<f64> {
+        let mut d = Vector6::zeros();
+        d[i] = h;
+        d
+    }
+
+    #[test]
+    fn prior_jacobians_match_finite_differences() {
+        let a = pose(0.3, -0.2, 0.5, 1.0, -2.0, 0.5);
+        let b = pose(-0.1, 0.4, 0.2, 0.3, 0.7, -1.2);
+        let z = pose(0.2, 0.1, -0.3, 0.5, 0.1, 0.2);
+        let (r, ja, jb) = prior_jacobians(&a, &b, &z);
+        assert!((r - prior_residual(&a, &b, &z)).norm() < 1e-12);
+        let h = 1e-6;
+        for i in 0..6 {
+            let fa = (prior_residual(&retract(&a, &unit(i, h)), &b, &z)
+                - prior_residual(&retract(&a, &unit(i, -h)), &b, &z))
+                / (2.0 * h);
+            let fb = (prior_residual(&a, &retract(&b, &unit(i, h)), &z)
+                - prior_residual(&a, &retract(&b, &unit(i, -h)), &z))
+                / (2.0 * h);
+            assert!(
+                (fa - ja.column(i)).norm() < 1e-6,
+                "a col {i}: {fa} vs {}",
+                ja.column(i)
+            );
+            assert!(
+                (fb - jb.column(i)).norm() < 1e-6,
+                "b col {i}: {fb} vs {}",
+                jb.column(i)
+            );
+        }
+    }
+
+    fn residual<C: Projection>(
+        pose: &Isometry3<f64>,
+        cam: &C,
+        x: &Vector3<f64>,
+        px: &Vector2<f64>,
+    ) -> Vector2<f64> {
+        reprojection(
+            &rotation_matrix(pose),
+            &pose.translation.vector,
+            cam,
+            x,
+            px,
+            0.5,
+        )
+        .expect("projects")
+        .residual
+    }
+
+    fn check_reprojection<C: Projection>(cam: C, pose: Isometry3<f64>, x: Vector3<f64>) {
+        let px = Vector2::new(3.0, -4.0);
+        let lr = reprojection(
+            &rotation_matrix(&pose),
+            &pose.translation.vector,
+            &cam,
+            &x,
+            &px,
+            0.5,
+        )
+        .expect("projects");
+        let h = 1e-6;
+        for i in 0..6 {
+            let fd = (residual(&retract(&pose, &unit(i, h)), &cam, &x, &px)
+                - residual(&retract(&pose, &unit(i, -h)), &cam, &x, &px))
+                / (2.0 * h);
+            assert!(
+                (fd - lr.d_camera.column(i)).norm() < 1e-5 * (1.0 + fd.norm()),
+                "pose col {i}"
+            );
+        }
+        for i in 0..C::INTRINSICS {
+            let mut d = Vector3::zeros();
+            d[i] = h;
+            let (mut plus, mut minus) = (cam.clone(), cam.clone());
+            plus.update_intrinsics(&d);
+            minus.update_intrinsics(&(-d));
+            let fd =
+                (residual(&pose, &plus, &x, &px) - residual(&pose, &minus, &x, &px)) / (2.0 * h);
+            assert!(
+                (fd - lr.d_camera.column(6 + i)).norm() < 1e-5 * (1.0 + fd.norm()),
+                "intrinsic {i}"
+            );
+        }
+        for i in 0..3 {
+            let mut d = Vector3::zeros();
+            d[i] = h;
+            let fd = (residual(&pose, &cam, &(x + d), &px) - residual(&pose, &cam, &(x - d), &px))
+                / (2.0 * h);
+            assert!(
+                (fd - lr.d_point.column(i)).norm() < 1e-5 * (1.0 + fd.norm()),
+                "point col {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn reprojection_jacobians_match_finite_differences() {
+        let p = pose(0.1, -0.3, 0.2, 0.2, -0.1, 0.3);
+        check_reprojection(
+            vision::Camera::vi_sensor(),
+            p,
+            p.inverse() * Vector3::new(0.4, -0.2, 2.0),
+        );
+        let bal = BalCamera {
+            focal_px: 600.0,
+            k1: -0.1,
+            k2: 0.02,
+        };
+        check_reprojection(bal, p, p.inverse() * Vector3::new(0.4, -0.2, -2.0));
+    }
+}

@@ -1,0 +1,255 @@
+//! Where the walker thinks it is, from its own sensors only: the legged EKF on IMU and
+//! leg kinematics gives the continuous odometry-frame pose that control runs on; visual
+//! localization of camera frames against the served landmark map gives map poses that
+//! move only the odometry→map transform (loose coupling), which planning runs on.
+//!
+//! Before the first accepted localization the walker has no idea where it is in the map
+//! (no prior, no initial guess): [`OnboardEstimator::estimate`] is `None` until then.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use estimation::{
+    EkfParams, ImuSample, InitialSigmas, LegKinematics, LeggedEkf, MapAlignment,
+    MapAlignmentParams, MapPose, MapUpdateOutcome,
+};
+use nalgebra::{Isometry3, Matrix3, Matrix6};
+use protocol::MapBatch;
+use vision::{Camera, Keypoint, LocalizationParams, Localizer, MapLandmark};
+
+use crate::pose::PoseEstimate;
+
+/// Tuning of the onboard estimation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatorConfig {
+    pub ekf: EkfParams,
+    pub alignment: MapAlignmentParams,
+    pub localization: LocalizationParams,
+    /// Map poses after the first one are fused (off: a control that leaves the EKF on
+    /// IMU and legs alone once it knows where it started).
+    pub localization_enabled: bool,
+    /// Smallest time between two rebuilds of the descriptor index, seconds.
+    pub index_rebuild_period_s: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            ekf: EkfParams::default(),
+            alignment: MapAlignmentParams::default(),
+            localization: LocalizationParams::default(),
+            localization_enabled: true,
+            index_rebuild_period_s: 1.0,
+        }
+    }
+}
+
+/// One camera frame's localization attempt, for the report and the Fig. 9 log.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct LocalizationRecord {
+    pub t_s: f64,
+    pub keypoints: usize,
+    pub map_landmarks: usize,
+    pub correspondences: usize,
+    pub inliers: usize,
+    pub accepted: bool,
+    /// How the alignment filter took the pose (`initialized`, `accepted`, `rejected`,
+    /// `relocalized`), when localization succeeded.
+    pub fused: Option<&'static str>,
+    pub query_ms: f64,
+    /// The localized body pose, map frame (x, y, z, yaw), when it succeeded.
+    pub map_from_body: Option<[f64; 4]>,
+}
+
+pub struct OnboardEstimator {
+    config: EstimatorConfig,
+    ekf: LeggedEkf,
+    alignment: MapAlignment,
+    camera: Camera,
+    body_from_camera: Isometry3<f64>,
+    landmarks: BTreeMap<u64, MapLandmark>,
+    localizer: Option<Localizer>,
+    index_stale: bool,
+    index_built_s: f64,
+    log: Vec<LocalizationRecord>,
+    filter_errors: u64,
+}
+
+impl OnboardEstimator {
+    /// Starts the odometry frame at the body's start: gravity aligned, origin and heading
+    /// where the walker stands (it knows nothing else).
+    pub fn new(
+        config: EstimatorConfig,
+        camera: Camera,
+        body_from_camera: Isometry3<f64>,
+        start_s: f64,
+    ) -> Self {
+        let ekf = LeggedEkf::from_body_pose(
+            config.ekf.clone(),
+            Isometry3::identity(),
+            InitialSigmas::default(),
+            start_s,
+        );
+        Self {
+            alignment: MapAlignment::new(config.alignment),
+            config,
+            ekf,
+            camera,
+            body_from_camera,
+            landmarks: BTreeMap::new(),
+            localizer: None,
+            index_stale: false,
+            index_built_s: f64::NEG_INFINITY,
+            log: Vec::new(),
+            filter_errors: 0,
+        }
+    }
+
+    pub fn localization_log(&self) -> &[LocalizationRecord] {
+        &self.log
+    }
+
+    pub fn served_landmarks(&self) -> usize {
+        self.landmarks.len()
+    }
+
+    /// Inputs the filter refused (non-finite, gaps); each is logged.
+    pub fn filter_errors(&self) -> u64 {
+        self.filter_errors
+    }
+
+    /// Applies a map batch's landmark delta to the walker's copy of the served map.
+    pub fn on_map_batch(&mut self, batch: &MapBatch) {
+        for id in &batch.removed_landmarks {
+            self.landmarks.remove(id);
+        }
+        for l in &batch.landmarks {
+            let landmark = MapLandmark {
+                id: l.id,
+                position: l.position_m.into(),
+                descriptor: vision::Descriptor(l.descriptor),
+            };
+            self.landmarks.insert(l.id, landmark);
+        }
+        self.index_stale |= !batch.landmarks.is_empty() || !batch.removed_landmarks.is_empty();
+    }
+
+    /// One 400 Hz step: the IMU sample (if one arrived) and the legs' stance feet.
+    pub fn propagate(&mut self, imu: Option<&ImuSample>, legs: &LegKinematics) {
+        let result = imu
+            .map_or(Ok(()), |s| self.ekf.add_imu(s))
+            .and_then(|()| self.ekf.propagate_to(legs.time_s))
+            .and_then(|()| self.ekf.update_kinematics(legs).map(|_| ()));
+        if let Err(e) = result {
+            self.filter_errors += 1;
+            tracing::warn!("estimator input refused: {e}");
+        }
+    }
+
+    /// Localizes one camera frame against the served map with no prior, and fuses the
+    /// pose into the odometry→map transform.
+    pub fn on_camera_frame(&mut self, t_s: f64, keypoints: &[Keypoint]) -> LocalizationRecord {
+        self.refresh_index(t_s);
+        let started = Instant::now();
+        let result = self
+            .localizer
+            .as_ref()
+            .map(|l| l.localize(&self.camera, keypoints, &self.config.localization));
+        let query_ms = started.elapsed().as_secs_f64() * 1e3;
+        let mut record = LocalizationRecord {
+            t_s,
+            keypoints: keypoints.len(),
+            map_landmarks: self.landmarks.len(),
+            correspondences: 0,
+            inliers: 0,
+            accepted: false,
+            fused: None,
+            query_ms,
+            map_from_body: None,
+        };
+        if let Some(Ok(pose)) = result {
+            record.correspondences = pose.correspondences;
+            record.inliers = pose.inliers;
+            record.accepted = true;
+            let map_pose = self.body_pose(t_s, &pose);
+            let t = map_pose.map_from_body.translation.vector;
+            record.map_from_body = Some([
+                t.x,
+                t.y,
+                t.z,
+                map_pose.map_from_body.rotation.euler_angles().2,
+            ]);
+            record.fused = self.fuse(&map_pose);
+        } else if let Some(Err(e)) = result {
+            tracing::debug!(t_s, "localization failed: {e}");
+        }
+        self.log.push(record);
+        record
+    }
+
+    /// The walker's pose: continuous in the odometry frame, and in the map frame once a
+    /// localization has tied the two together.
+    pub fn estimate(&self) -> Option<PoseEstimate> {
+        let odom = self.ekf.odom_pose();
+        let (map_from_body, covariance) = self.alignment.map_from_body(&odom)?;
+        Some(PoseEstimate {
+            map_from_body,
+            odom_from_body: odom.odom_from_body,
+            covariance: protocol::convert::covariance_to_wire(&covariance),
+        })
+    }
+
+    /// The continuous control-frame pose (defined from the first step on).
+    pub fn odom_from_body(&self) -> Isometry3<f64> {
+        self.ekf.odom_from_body()
+    }
+
+    fn fuse(&mut self, map_pose: &MapPose) -> Option<&'static str> {
+        let initialized = self.alignment.map_from_odom().is_some();
+        if initialized && !self.config.localization_enabled {
+            return None;
+        }
+        match self.alignment.update(map_pose, &self.ekf.odom_pose()) {
+            Ok(outcome) => Some(match outcome {
+                MapUpdateOutcome::Initialized => "initialized",
+                MapUpdateOutcome::Accepted { .. } => "accepted",
+                MapUpdateOutcome::Rejected { .. } => "rejected",
+                MapUpdateOutcome::Relocalized { .. } => "relocalized",
+            }),
+            Err(e) => {
+                self.filter_errors += 1;
+                tracing::warn!("map pose refused: {e}");
+                None
+            }
+        }
+    }
+
+    /// The camera's map pose turned into the body's, with the covariance carried through
+    /// the rigid mount: PnP's `[rotation, translation]` left perturbation of the camera
+    /// becomes `(position, rotation)` of the body (`δp = δt − [p]× δθ`).
+    fn body_pose(&self, t_s: f64, pose: &vision::PoseEstimate) -> MapPose {
+        let map_from_body = pose.world_from_camera * self.body_from_camera.inverse();
+        let p = map_from_body.translation.vector;
+        let mut j = Matrix6::zeros();
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-p.cross_matrix()));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
+        j.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&Matrix3::identity());
+        MapPose {
+            time_s: t_s,
+            map_from_body,
+            covariance: j * pose.covariance * j.transpose(),
+        }
+    }
+
+    fn refresh_index(&mut self, t_s: f64) {
+        let due = t_s - self.index_built_s >= self.config.index_rebuild_period_s;
+        if self.index_stale && (due || self.localizer.is_none()) {
+            self.localizer = Some(Localizer::new(self.landmarks.values().copied().collect()));
+            self.index_stale = false;
+            self.index_built_s = t_s;
+        }
+    }
+}
