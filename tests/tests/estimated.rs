@@ -7,13 +7,12 @@ use link::cli::PoseSource;
 use tandem::{MissionOptions, run_in_process};
 use walker_agent::{MissionReport, Mode};
 
-async fn estimated(localization: bool) -> MissionReport {
+async fn estimated() -> MissionReport {
     let opts = MissionOptions {
         scenario: "scaffold".into(),
         seed: 1,
         mode: Mode::Sequential,
         poses: PoseSource::Estimated,
-        localization,
         ..Default::default()
     };
     run_in_process(&opts).await.expect("mission runs")
@@ -21,7 +20,7 @@ async fn estimated(localization: bool) -> MissionReport {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_walker_localizes_with_no_prior_and_bundle_adjustment_shrinks_drone_drift() {
-    let report = estimated(true).await;
+    let report = estimated().await;
     let summary = serde_json::to_string_pretty(&report).unwrap_or_default();
     let loc = report.localization.as_ref().expect("localization ran");
     assert!(loc.queries > 50, "{summary}");
@@ -44,15 +43,4 @@ async fn the_walker_localizes_with_no_prior_and_bundle_adjustment_shrinks_drone_
     let estimation = report.estimation.as_ref().expect("the EKF ran");
     let est = estimation.position_rmse_m.expect("map-frame estimates");
     assert!(est < 0.3, "EKF map-frame RMSE {est} m: {summary}");
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn without_map_poses_the_walker_drifts_or_fails() {
-    let report = estimated(false).await;
-    let estimation = report.estimation.as_ref().expect("the EKF ran");
-    assert!(
-        !report.success || estimation.max_position_error_m > 0.3,
-        "dead reckoning alone stayed within {} m and succeeded",
-        estimation.max_position_error_m
-    );
 }

@@ -30,16 +30,27 @@ pub struct EstimatorConfig {
     pub localization_enabled: bool,
     /// Smallest time between two rebuilds of the descriptor index, seconds.
     pub index_rebuild_period_s: f64,
+    /// Error of the served map itself, added to every localization's covariance.
+    pub map_position_sigma_m: f64,
+    pub map_rotation_sigma_rad: f64,
 }
 
 impl Default for EstimatorConfig {
     fn default() -> Self {
         Self {
             ekf: EkfParams::default(),
-            alignment: MapAlignmentParams::default(),
+            // The odometry's yaw drifts with the gyro bias (unobservable from IMU and
+            // legs): the transform must be free to follow it between map poses.
+            alignment: MapAlignmentParams {
+                translation_walk: 0.02,
+                yaw_walk: 0.005,
+                ..MapAlignmentParams::default()
+            },
             localization: LocalizationParams::default(),
             localization_enabled: true,
             index_rebuild_period_s: 1.0,
+            map_position_sigma_m: 0.05,
+            map_rotation_sigma_rad: 0.5f64.to_radians(),
         }
     }
 }
@@ -237,10 +248,15 @@ impl OnboardEstimator {
             .copy_from(&Matrix3::identity());
         j.fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&Matrix3::identity());
+        // PnP's covariance holds the pixel noise only; the landmarks' own error (a few
+        // centimetres after bundle adjustment) adds to every pose computed from them.
+        let p = self.config.map_position_sigma_m.powi(2);
+        let r = self.config.map_rotation_sigma_rad.powi(2);
+        let map_error = Matrix6::from_diagonal(&nalgebra::Vector6::new(p, p, p, r, r, r));
         MapPose {
             time_s: t_s,
             map_from_body,
-            covariance: j * pose.covariance * j.transpose(),
+            covariance: j * pose.covariance * j.transpose() + map_error,
         }
     }
 
