@@ -52,10 +52,12 @@ fn bench_merge(c: &mut Criterion) {
     group.sample_size(10);
     let brute = |q: &[Descriptor]| -> usize {
         q.iter()
-            .filter_map(|d| merge::brute_force(d, &r))
-            .filter(|n| {
-                n.distance <= config.max_hamming
-                    && f64::from(n.distance) < config.ratio * f64::from(n.second)
+            .filter_map(|d| {
+                let n = vision::index::brute_force_nearest_two(&r, d, config.max_hamming);
+                let best = n.best?;
+                n.second
+                    .is_none_or(|s| f64::from(best.distance) < config.ratio * f64::from(s.distance))
+                    .then_some(best)
             })
             .count()
     };

@@ -4,7 +4,6 @@
 //! pruning to the landmarks most useful for localization, and the landmark map with the
 //! deltas the server publishes.
 
-pub mod index;
 pub mod keyframe;
 pub mod map;
 pub mod merge;

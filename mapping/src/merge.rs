@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use vision::Descriptor;
 
-use crate::index::{DescriptorIndex, Nearest};
+use vision::index::{DescriptorIndex, IndexParams, NearestTwo, brute_force_nearest_two};
 
 /// Thresholds of [`merge`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -136,53 +136,39 @@ impl Pair {
 }
 
 /// Nearest and second-nearest by Hamming distance with the ratio test; brute force on
-/// small maps, the multi-index hash ([`DescriptorIndex`]) from `INDEX_FROM` landmarks on.
+/// small maps, `vision`'s multi-index hash from `INDEX_FROM` landmarks on. The search
+/// reaches `max_hamming / ratio`, so a second neighbour that would fail the ratio test
+/// is found even beyond `max_hamming`.
 pub fn match_descriptors(
     query: &[Descriptor],
     reference: &[Descriptor],
     config: &MergeConfig,
 ) -> Vec<(usize, usize)> {
-    let accept = |n: Nearest| {
-        let unique =
-            n.second == u32::MAX || f64::from(n.distance) < config.ratio * f64::from(n.second);
-        (n.distance <= config.max_hamming && unique).then_some(n.index)
+    let radius = (f64::from(config.max_hamming) / config.ratio).ceil() as u32;
+    let accept = |n: NearestTwo| {
+        let best = n.best.filter(|b| b.distance <= config.max_hamming)?;
+        let unique = n
+            .second
+            .is_none_or(|s| f64::from(best.distance) < config.ratio * f64::from(s.distance));
+        unique.then_some(best.index)
     };
     if reference.len() < INDEX_FROM {
         return query
             .iter()
             .enumerate()
-            .filter_map(|(i, q)| Some((i, accept(brute_force(q, reference)?)?)))
+            .filter_map(|(i, q)| Some((i, accept(brute_force_nearest_two(reference, q, radius))?)))
             .collect();
     }
-    let index = DescriptorIndex::new(reference);
-    let mut seen = Vec::new();
+    let index = DescriptorIndex::new(reference.to_vec(), IndexParams::default());
     query
         .iter()
         .enumerate()
-        .filter_map(|(i, q)| Some((i, accept(index.nearest(q, &mut seen)?)?)))
+        .filter_map(|(i, q)| Some((i, accept(index.nearest_two(q, radius))?)))
         .collect()
 }
 
 /// Map size from which matching goes through the index.
 const INDEX_FROM: usize = 2000;
-
-/// Exact nearest and second nearest.
-pub fn brute_force(query: &Descriptor, reference: &[Descriptor]) -> Option<Nearest> {
-    let (mut best, mut second, mut arg) = (u32::MAX, u32::MAX, None);
-    for (j, r) in reference.iter().enumerate() {
-        let d = query.hamming(r);
-        if d < best {
-            (second, best, arg) = (best, d, Some(j));
-        } else if d < second {
-            second = d;
-        }
-    }
-    arg.map(|index| Nearest {
-        index,
-        distance: best,
-        second,
-    })
-}
 
 /// RANSAC plus refit on (odom point, map point) pairs; returns the transform, the inlier
 /// indices into `pairs` and their RMS residual.
