@@ -38,6 +38,8 @@ const SWING_VARIANCE: f64 = 1.0;
 const SYMMETRIZE_EVERY: u64 = 64;
 /// Longest IMU gap integrated as one step; longer gaps are an input fault.
 const MAX_IMU_GAP_S: f64 = 0.5;
+/// The error's rotation centre follows the IMU once it is this far away, m.
+const RECENTER_M: f64 = 0.25;
 
 /// Noise model and geometry. Densities are continuous-time (per √Hz or per √s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -61,6 +63,9 @@ pub struct EkfParams {
     /// foothold is re-initialised instead of being used as a measurement. High, because
     /// at 400 Hz a 99.9 % gate would reset a good foothold about once a second.
     pub slip_gate_chi2: f64,
+    /// Pins the unobservable absolute yaw after every kinematics update (see
+    /// [`LeggedEkf::fix_yaw_gauge`]): off gives the textbook filter.
+    pub fix_yaw_gauge: bool,
 }
 
 impl Default for EkfParams {
@@ -76,6 +81,7 @@ impl Default for EkfParams {
             foothold_walk: 1e-4,
             kinematics_sigma: Vector3::new(0.03, 0.03, 0.02),
             slip_gate_chi2: 30.0,
+            fix_yaw_gauge: true,
         }
     }
 }
@@ -154,6 +160,10 @@ pub struct LeggedEkf {
     in_stance: [bool; FOOT_COUNT],
     dense_reference: bool,
     updates: u64,
+    /// Absolute-yaw variance taken out of `cov` by the gauge fixes, rad².
+    gauge_yaw_variance: f64,
+    /// The point the rotation error turns about (odometry frame), kept near the IMU.
+    center: Vector3<f64>,
 }
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -186,6 +196,7 @@ impl LeggedEkf {
                 .copy_from(&(Matrix3::identity() * SWING_VARIANCE));
         }
         Self {
+            center: Vector3::zeros(),
             params,
             state,
             cov,
@@ -194,6 +205,7 @@ impl LeggedEkf {
             in_stance: [false; FOOT_COUNT],
             dense_reference: false,
             updates: 0,
+            gauge_yaw_variance: 0.0,
         }
     }
 
@@ -268,24 +280,28 @@ impl LeggedEkf {
     pub fn standard_pvt_covariance(&self) -> SMatrix<f64, 9, 9> {
         let mut j = SMatrix::<f64, 9, 9>::identity();
         j.fixed_view_mut::<3, 3>(0, 6)
-            .copy_from(&-skew(&self.state.position));
+            .copy_from(&-skew(&self.lever(&self.state.position)));
         j.fixed_view_mut::<3, 3>(3, 6)
             .copy_from(&-skew(&self.state.velocity));
         let block = self.cov.fixed_view::<9, 9>(0, 0).into_owned();
-        j * block * j.transpose()
+        let mut cov = j * block * j.transpose();
+        cov[(ITH + 2, ITH + 2)] += self.gauge_yaw_variance;
+        cov
     }
 
     /// Body pose covariance over (position, rotation vector), standard errors, odometry
     /// frame.
     pub fn body_pose_covariance(&self) -> SMatrix<f64, 6, 6> {
-        let pb = self.odom_from_body().translation.vector;
+        let pb = self.lever(&self.odom_from_body().translation.vector);
         let mut j = SMatrix::<f64, 6, ERROR_DIM>::zeros();
         j.fixed_view_mut::<3, 3>(0, IP)
             .copy_from(&Matrix3::identity());
         j.fixed_view_mut::<3, 3>(0, ITH).copy_from(&-skew(&pb));
         j.fixed_view_mut::<3, 3>(3, ITH)
             .copy_from(&Matrix3::identity());
-        j * self.cov * j.transpose()
+        let mut cov = j * self.cov * j.transpose();
+        cov[(5, 5)] += self.gauge_yaw_variance;
+        cov
     }
 
     /// The control-frame body pose with its covariance.
@@ -362,13 +378,13 @@ impl LeggedEkf {
     /// The non-identity blocks of the discrete transition (second order in `dt`).
     fn transition(&self, r: &Matrix3<f64>, dt: f64) -> Transition {
         let g = skew(&self.gravity());
-        let pv = skew(&self.state.position) * r;
+        let pv = skew(&self.lever(&self.state.position)) * r;
         let vv = skew(&self.state.velocity) * r;
         let dt2 = 0.5 * dt * dt;
         let mut feet = [None; FOOT_COUNT];
         for (i, foot) in feet.iter_mut().enumerate() {
             if self.in_stance[i] {
-                *foot = Some(-skew(&self.state.footholds[i]) * r * dt);
+                *foot = Some(-skew(&self.lever(&self.state.footholds[i])) * r * dt);
             }
         }
         Transition {
@@ -399,12 +415,12 @@ impl LeggedEkf {
         // Gyro noise enters every invariant block through −[x̂]× R̂: a rank-3 term.
         let mut blocks: [(usize, Matrix3<f64>); 3 + FOOT_COUNT] =
             [(usize::MAX, Matrix3::zeros()); 3 + FOOT_COUNT];
-        blocks[0] = (IP, skew(&self.state.position));
+        blocks[0] = (IP, skew(&self.lever(&self.state.position)));
         blocks[1] = (IV, skew(&self.state.velocity));
         blocks[2] = (ITH, Matrix3::identity());
         for i in 0..FOOT_COUNT {
             if self.in_stance[i] {
-                blocks[3 + i] = (IF + 3 * i, skew(&self.state.footholds[i]));
+                blocks[3 + i] = (IF + 3 * i, skew(&self.lever(&self.state.footholds[i])));
                 let qf = p.foothold_walk.powi(2) * dt;
                 for k in 0..3 {
                     self.cov[(IF + 3 * i + k, IF + 3 * i + k)] += qf;
@@ -464,7 +480,60 @@ impl LeggedEkf {
             outcome.used += 1;
         }
         self.fuse_feet(&pending);
+        if (self.state.position - self.center).norm() > RECENTER_M {
+            self.recenter();
+        }
+        if self.params.fix_yaw_gauge {
+            self.fix_yaw_gauge();
+        }
         Ok(outcome)
+    }
+
+    /// A point relative to the error's rotation centre.
+    fn lever(&self, x: &Vector3<f64>) -> Vector3<f64> {
+        x - self.center
+    }
+
+    /// Moves the error's rotation centre to the IMU: `δx' = δx − [Δ]× θ` for the
+    /// position and stance footholds (an exact change of coordinates, `T P Tᵀ`). The
+    /// invariant error rotates about its centre; far from it a small heading correction
+    /// is a large translation that the covariance must cancel to many digits, and the
+    /// linearisation stops holding once `|p| σ_ψ` reaches centimetres.
+    fn recenter(&mut self) {
+        let delta = self.state.position - self.center;
+        let a = -skew(&delta);
+        let mut blocks = vec![IP];
+        blocks.extend(
+            (0..FOOT_COUNT)
+                .filter(|i| self.in_stance[*i])
+                .map(|i| IF + 3 * i),
+        );
+        let th_rows = self.cov.fixed_rows::<3>(ITH).into_owned();
+        for &b in &blocks {
+            let mut rows = self.cov.fixed_rows_mut::<3>(b);
+            rows += a * th_rows;
+        }
+        let th_cols = self.cov.fixed_columns::<3>(ITH).into_owned();
+        for &b in &blocks {
+            let mut cols = self.cov.fixed_columns_mut::<3>(b);
+            cols += th_cols * a.transpose();
+        }
+        self.center = self.state.position;
+    }
+
+    /// Moves the absolute yaw's uncertainty out of the filter. Yaw about the odometry
+    /// origin is unobservable from IMU and legs (in the invariant error it is exactly the
+    /// `θ_z` coordinate), so its variance only grows, and through its correlation with
+    /// the gyro bias every bias correction would rotate the whole estimate about the
+    /// origin: far from it, the body jumps by `|p| δψ` in one step. Zeroing that row and
+    /// column re-defines the odometry frame's heading as the current one (a gauge choice,
+    /// `T P Tᵀ` with `T` removing the unobservable direction); the drift it carried is
+    /// kept aside for [`Self::body_pose_covariance`], and the map alignment follows it.
+    pub fn fix_yaw_gauge(&mut self) {
+        let k = ITH + 2;
+        self.gauge_yaw_variance += self.cov[(k, k)];
+        self.cov.row_mut(k).fill(0.0);
+        self.cov.column_mut(k).fill(0.0);
     }
 
     /// Measured foot in the IMU frame and its noise rotated into the odometry frame.
@@ -577,13 +646,14 @@ impl LeggedEkf {
         let s = &mut self.state;
         s.orientation = q * s.orientation;
         s.orientation.renormalize_fast();
-        s.position = rot * s.position + dx.fixed_rows::<3>(IP);
+        let c = self.center;
+        s.position = c + rot * (s.position - c) + dx.fixed_rows::<3>(IP);
         s.velocity = rot * s.velocity + dx.fixed_rows::<3>(IV);
         s.accel_bias += dx.fixed_rows::<3>(IBA);
         s.gyro_bias += dx.fixed_rows::<3>(IBG);
         for i in 0..FOOT_COUNT {
             if self.in_stance[i] {
-                s.footholds[i] = rot * s.footholds[i] + dx.fixed_rows::<3>(IF + 3 * i);
+                s.footholds[i] = c + rot * (s.footholds[i] - c) + dx.fixed_rows::<3>(IF + 3 * i);
             }
         }
     }
@@ -603,7 +673,7 @@ impl LeggedEkf {
         let mut qc = SVector::<f64, { 12 + 3 * FOOT_COUNT }>::zeros();
         g.fixed_view_mut::<3, 3>(IV, 0).copy_from(&-r);
         g.fixed_view_mut::<3, 3>(IP, 3)
-            .copy_from(&(-skew(&self.state.position) * r));
+            .copy_from(&(-skew(&self.lever(&self.state.position)) * r));
         g.fixed_view_mut::<3, 3>(IV, 3)
             .copy_from(&(-skew(&self.state.velocity) * r));
         g.fixed_view_mut::<3, 3>(ITH, 3).copy_from(&-r);
@@ -624,7 +694,7 @@ impl LeggedEkf {
             if self.in_stance[i] {
                 let f = IF + 3 * i;
                 g.fixed_view_mut::<3, 3>(f, 3)
-                    .copy_from(&(-skew(&self.state.footholds[i]) * r));
+                    .copy_from(&(-skew(&self.lever(&self.state.footholds[i])) * r));
                 g.fixed_view_mut::<3, 3>(f, 12 + 3 * i)
                     .copy_from(&Matrix3::identity());
                 qc.fixed_rows_mut::<3>(12 + 3 * i)

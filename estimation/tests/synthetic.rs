@@ -21,6 +21,9 @@ fn params(cfg: &SyntheticConfig) -> EkfParams {
         accel_bias_walk: cfg.accel_bias_walk,
         foothold_walk: 1e-4,
         kinematics_sigma: Vector3::repeat(cfg.kinematics_sigma),
+        // The textbook filter: a pinned yaw gauge re-defines the frame the truth is
+        // compared in (see `gauge_fixed_filter_matches_textbook_relative_motion`).
+        fix_yaw_gauge: false,
         ..EkfParams::default()
     }
 }

@@ -75,7 +75,12 @@ impl Default for WalkerConfig {
             hidden_step_radius_m: 0.36,
             traversability: TraversabilityParams::default(),
             navigator: NavigatorConfig::default(),
-            follower: FollowerConfig::default(),
+            // Arrival is judged on the estimate, which is good to a few centimetres
+            // on estimated poses: a tighter tolerance leaves the walker hunting for it.
+            follower: FollowerConfig {
+                goal_tolerance_m: 0.1,
+                ..FollowerConfig::default()
+            },
         }
     }
 }

@@ -62,6 +62,9 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
     let log = serde_json::to_string_pretty(artifacts.localization_log)?;
     std::fs::write(out.join("localization_log.json"), log + "\n")
         .context("writing localization_log.json")?;
+    let track = serde_json::to_string(artifacts.pose_track)?;
+    std::fs::write(out.join("walker_track.json"), track + "\n")
+        .context("writing walker_track.json")?;
     Ok(())
 }
 

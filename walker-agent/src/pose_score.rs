@@ -11,12 +11,14 @@ use crate::report::{EstimationSummary, LocalizationSummary};
 /// Localizations farther than this from the truth count as wrong poses.
 pub const WRONG_POSE_M: f64 = 0.5;
 
-/// The walker's true and estimated (map-frame) position at one instant.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The walker's true and estimated (map-frame) position at one instant, and its
+/// control-frame (odometry) position.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct TrackPoint {
     pub t_s: f64,
     pub truth: [f64; 2],
     pub estimated: Option<[f64; 2]>,
+    pub odometry: [f64; 2],
 }
 
 #[derive(Debug, Clone, Default)]
@@ -25,6 +27,7 @@ pub struct PoseScore {
     estimation_samples: u64,
     estimation_max_m: f64,
     last_control: Option<Vector3<f64>>,
+    last_truth: Option<Vector3<f64>>,
     max_control_jump_m: f64,
     localization_sq_m2: f64,
     localization_yaw_sq_rad2: f64,
@@ -47,11 +50,20 @@ impl PoseScore {
         if let Some(last) = self.last_control {
             let jump = (control - last).norm();
             if jump > self.max_control_jump_m {
-                tracing::debug!(t_s, jump_m = jump, "largest control-frame step so far");
+                let true_step = self
+                    .last_truth
+                    .map_or(0.0, |p| (truth.translation.vector - p).norm());
+                tracing::debug!(
+                    t_s,
+                    jump_m = jump,
+                    true_step_m = true_step,
+                    "largest control-frame step so far"
+                );
             }
             self.max_control_jump_m = self.max_control_jump_m.max(jump);
         }
         self.last_control = Some(control);
+        self.last_truth = Some(truth.translation.vector);
         let true_p = truth.translation.vector;
         let estimated = estimate.map(|e| e.map_from_body.translation.vector);
         if let Some(p) = estimated {
@@ -69,6 +81,7 @@ impl PoseScore {
                 t_s,
                 truth: [true_p.x, true_p.y],
                 estimated: estimated.map(|p| [p.x, p.y]),
+                odometry: [control.x, control.y],
             });
         }
     }
