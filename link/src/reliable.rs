@@ -577,6 +577,12 @@ impl<M: WireMessage + Sequenced + Send + 'static> ReliableReceiver<M> {
         self.delivered.recv().await
     }
 
+    /// A message already delivered (and acknowledged), without waiting: what a receiver
+    /// drains on shutdown so that nothing it acknowledged is lost.
+    pub fn try_recv(&mut self) -> Option<Received<M>> {
+        self.delivered.try_recv().ok()
+    }
+
     pub fn stats(&self) -> ReceiverStats {
         *lock(&self.stats)
     }

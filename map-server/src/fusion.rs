@@ -186,5 +186,6 @@ fn fuse_depth(
         points_in_sensor: &batch.points_in_sensor,
         noise: wire::noise_model(&batch.noise),
         max_height_m: batch.max_height_m,
+        sensor_tilt_variance_rad2: 0.0,
     })
 }

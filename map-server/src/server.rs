@@ -105,44 +105,46 @@ pub async fn run(
         cells = config.geometry.cell_count(),
         "map-server running"
     );
+    let mut team = Team {
+        store: &store,
+        terrain: &mut terrain,
+        landmarks: &mut landmarks,
+        done_drones: &mut done_drones,
+        config: &config,
+        summary: &mut summary,
+    };
     loop {
         tokio::select! {
             _ = shutdown.changed() => break,
-            Some(received) = depth.recv() => {
-                if store.accept_input(StreamKind::Depth, &received.message).context("persisting a depth batch")? {
-                    fuse_depth(&mut terrain, &landmarks, &mut done_drones, &config, &received.message, &mut summary);
-                } else {
-                    summary.inputs_repeated += 1;
-                }
-            }
-            Some(received) = patches.recv() => {
-                if store.accept_input(StreamKind::TerrainPatch, &received.message).context("persisting a laser patch")? {
-                    fuse_patch(&mut terrain, &received.message, &mut summary);
-                } else {
-                    summary.inputs_repeated += 1;
-                }
-            }
-            Some(received) = keyframes.recv() => {
-                if store.accept_input(StreamKind::Keyframes, &received.message).context("persisting a keyframe")? {
-                    landmarks.ingest(&received.message);
-                } else {
-                    summary.inputs_repeated += 1;
-                }
-            }
+            Some(received) = depth.recv() => team.depth(&received.message)?,
+            Some(received) = patches.recv() => team.patch(&received.message)?,
+            Some(received) = keyframes.recv() => team.keyframe(&received.message)?,
             _ = ticker.tick() => {
-                let delta = tokio::task::block_in_place(|| landmarks.run_round());
+                let delta = tokio::task::block_in_place(|| team.landmarks.run_round());
                 if delta.is_some() {
-                    let moved = terrain.reanchor(|batch| landmarks.depth_pose(batch));
+                    let landmarks = &*team.landmarks;
+                    let moved = team.terrain.reanchor(|batch| landmarks.depth_pose(batch));
                     info!(cells = moved, "elevation re-anchored to the adjusted keyframes");
                 }
-                if let Some(batch) = terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
+                if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
                     store.append(batch.clone()).context("persisting a terrain batch")?;
                     publisher.publish(&batch).await?;
-                    summary.batches_published += 1;
+                    team.summary.batches_published += 1;
                     info!(batch = batch.batch.0, cells = batch.cells.len(), landmarks = batch.landmarks.len(), complete = batch.complete, "map batch published");
                 }
             }
         }
+    }
+    // Whatever the receivers acknowledged but this loop had not taken yet is persisted
+    // before exiting: an acknowledged input must not be lost to a clean shutdown.
+    while let Some(received) = depth.try_recv() {
+        team.depth(&received.message)?;
+    }
+    while let Some(received) = patches.try_recv() {
+        team.patch(&received.message)?;
+    }
+    while let Some(received) = keyframes.try_recv() {
+        team.keyframe(&received.message)?;
     }
     let (d, p, k) = (depth.stats(), patches.stats(), keyframes.stats());
     summary.depth_bytes = d.bytes;
@@ -151,6 +153,65 @@ pub async fn run(
     summary.rejected_inputs = d.rejected + p.rejected + k.rejected;
     summary.mapping = landmarks.summary().clone();
     Ok(summary)
+}
+
+/// The server's state an input updates: persisted first, then fused (a repeat is
+/// counted and dropped).
+struct Team<'a> {
+    store: &'a BatchStore,
+    terrain: &'a mut TeamTerrain,
+    landmarks: &'a mut TeamLandmarks,
+    done_drones: &'a mut BTreeSet<RobotId>,
+    config: &'a ServerConfig,
+    summary: &'a mut ServerSummary,
+}
+
+impl Team<'_> {
+    fn depth(&mut self, batch: &DepthBatch) -> anyhow::Result<()> {
+        if self
+            .store
+            .accept_input(StreamKind::Depth, batch)
+            .context("persisting a depth batch")?
+        {
+            fuse_depth(
+                self.terrain,
+                self.landmarks,
+                self.done_drones,
+                self.config,
+                batch,
+                self.summary,
+            );
+        } else {
+            self.summary.inputs_repeated += 1;
+        }
+        Ok(())
+    }
+
+    fn patch(&mut self, patch: &TerrainPatch) -> anyhow::Result<()> {
+        if self
+            .store
+            .accept_input(StreamKind::TerrainPatch, patch)
+            .context("persisting a laser patch")?
+        {
+            fuse_patch(self.terrain, patch, self.summary);
+        } else {
+            self.summary.inputs_repeated += 1;
+        }
+        Ok(())
+    }
+
+    fn keyframe(&mut self, keyframe: &Keyframe) -> anyhow::Result<()> {
+        if self
+            .store
+            .accept_input(StreamKind::Keyframes, keyframe)
+            .context("persisting a keyframe")?
+        {
+            self.landmarks.ingest(keyframe);
+        } else {
+            self.summary.inputs_repeated += 1;
+        }
+        Ok(())
+    }
 }
 
 fn fuse_depth(

@@ -87,6 +87,10 @@ pub struct RangeScan<'a> {
     pub noise: RangeNoiseModel,
     /// Points whose map-frame height exceeds this (the robot's base) are dropped.
     pub max_height_m: Option<f32>,
+    /// Variance of the sensor's roll and pitch, rad²: a tilt error `δφ` moves a point's
+    /// height by its horizontal distance times `δφ` (the rotation term of the
+    /// elevation-mapping error model of [18]). Zero when the pose is known.
+    pub sensor_tilt_variance_rad2: f32,
 }
 
 /// Per-outcome counts of one [`ElevationMap::fuse_scan`] call.
@@ -333,7 +337,8 @@ impl ElevationMap {
                 continue;
             }
             let range_m = range2.sqrt();
-            let variance_m2 = scan.noise.height_variance_m2(range_m, dz_m / range_m);
+            let variance_m2 = scan.noise.height_variance_m2(range_m, dz_m / range_m)
+                + scan.sensor_tilt_variance_rad2 * (range2 - dz_m * dz_m).max(0.0);
             let (col, row) = (gx as u32, gy as u32);
             let i = row as usize * cols_usize + col as usize;
             counts[self.fuse_linear(i, z_m, variance_m2) as usize] += 1;
@@ -731,6 +736,7 @@ mod tests {
             points_in_sensor: &points,
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(0.5),
+            sensor_tilt_variance_rad2: 0.0,
         };
         let mut fast = ElevationMap::new(geo());
         let mut slow = ElevationMap::new(geo());
@@ -793,6 +799,7 @@ mod tests {
             points_in_sensor: &points,
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(0.45),
+            sensor_tilt_variance_rad2: 0.0,
         };
         let mut map = ElevationMap::new(geo());
         let stats = map.fuse_scan(&scan);

@@ -38,6 +38,10 @@ pub struct NavigatorConfig {
     pub goal_search_radius_m: f64,
     /// Wait after a failed planning round before the next one.
     pub retry_after_failure_s: f64,
+    /// A stand-in this close to a goal that reads as blocked counts as the goal: the
+    /// footprint's margin to an obstacle beside the goal, seen through a pose estimate
+    /// a few centimetres off, must not keep the walker from ever arriving.
+    pub arrival_radius_m: f64,
 }
 
 impl Default for NavigatorConfig {
@@ -55,6 +59,7 @@ impl Default for NavigatorConfig {
             start_search_radius_m: 0.25,
             goal_search_radius_m: 0.6,
             retry_after_failure_s: 0.5,
+            arrival_radius_m: 0.15,
         }
     }
 }
@@ -77,7 +82,7 @@ pub struct Navigator {
     path_in_map: Vec<Point2<f64>>,
     last_plan_s: Option<f64>,
     last_failure_s: Option<f64>,
-    /// Whether the current path ends at the goal itself (not a stand-in near it).
+    /// Whether the current path ends at the goal (or a stand-in within the arrival radius).
     aims_at_goal: bool,
     rounds: u64,
     replans: u32,
@@ -105,7 +110,7 @@ impl Navigator {
         self.replans
     }
 
-    /// True when the current path ends at the goal rather than at a stand-in near it.
+    /// True when the current path ends at the goal rather than at a stand-in away from it.
     pub fn aims_at_goal(&self) -> bool {
         self.aims_at_goal && !self.path_in_map.is_empty()
     }
@@ -164,7 +169,9 @@ impl Navigator {
                 if changed {
                     self.replans += 1;
                 }
-                self.aims_at_goal = path.last() == Some(&self.goal);
+                self.aims_at_goal = path
+                    .last()
+                    .is_some_and(|end| (end - self.goal).norm() <= self.config.arrival_radius_m);
                 self.path_in_map = path;
                 self.last_failure_s = None;
                 PlanDecision::Adopted {

@@ -25,6 +25,12 @@ impl PoseEstimate {
         Point2::new(t.x, t.y)
     }
 
+    /// The larger of the roll and pitch variances, rad² (the covariance is over
+    /// position and rotation vector in the map frame, gravity aligned).
+    pub fn tilt_variance_rad2(&self) -> f64 {
+        self.covariance[3 * 6 + 3].max(self.covariance[4 * 6 + 4])
+    }
+
     /// Planar body pose in the odometry (control) frame.
     pub fn odom_pose2(&self) -> Pose2 {
         let t = self.odom_from_body.translation.vector;

@@ -344,10 +344,21 @@ impl Walker {
             points_in_sensor: &points,
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(estimate.map_from_body.translation.z as f32),
+            sensor_tilt_variance_rad2: self.laser_tilt_variance_rad2(estimate),
         };
         self.terrain.fuse_laser(&scan);
         self.last_laser_s = self.now_s;
         self.recorder.laser_fused(self.now_s, &self.terrain);
+    }
+
+    /// How uncertain the laser's tilt is: the estimator's roll and pitch variance on
+    /// estimated poses; none on ground truth (whose covariance is only what telemetry
+    /// claims).
+    fn laser_tilt_variance_rad2(&self, estimate: &PoseEstimate) -> f32 {
+        match self.config.poses {
+            crate::config::PoseSource::Estimated => estimate.tilt_variance_rad2() as f32,
+            crate::config::PoseSource::GroundTruth => 0.0,
+        }
     }
 
     /// The velocity command for this step and the follower's view of the mission.
