@@ -7,18 +7,23 @@ use walker_agent::WalkerConfig;
 use walker_agent::body::SimulatedWalker;
 use walker_agent::estimator::{EstimatorConfig, OnboardEstimator};
 
-#[test]
-fn dead_reckoning_on_the_simulated_walker_is_smooth_and_close() {
+/// The simulated walker at the scaffold's start, its estimator, and its true start pose.
+fn walker_at_scaffold_start() -> (SimulatedWalker, OnboardEstimator, Isometry3<f64>) {
     let scenario = sim::Scenario::resolve("scaffold", 1).expect("scenario");
-    let config = WalkerConfig::default();
-    let mut body = SimulatedWalker::new(&scenario, &config).expect("walker");
-    let mut estimator = OnboardEstimator::new(
+    let body = SimulatedWalker::new(&scenario, &WalkerConfig::default()).expect("walker");
+    let estimator = OnboardEstimator::new(
         EstimatorConfig::default(),
         *body.camera(),
         body.camera_mount(),
         0.0,
     );
-    let start: Isometry3<f64> = body.map_from_body();
+    let start = body.map_from_body();
+    (body, estimator, start)
+}
+
+#[test]
+fn dead_reckoning_on_the_simulated_walker_is_smooth_and_close() {
+    let (mut body, mut estimator, start) = walker_at_scaffold_start();
     let h = 0.0025;
     let mut last = estimator.odom_from_body().translation.vector;
     let mut max_step = 0.0_f64;
@@ -53,16 +58,7 @@ fn dead_reckoning_on_the_simulated_walker_is_smooth_and_close() {
 /// walker's navigation) while the estimator runs on the body's sensors; returns the
 /// largest control-frame step and the worst dead-reckoning error.
 fn drive(stand_s: f64, waypoints: &[(f64, f64)]) -> (f64, f64) {
-    let scenario = sim::Scenario::resolve("scaffold", 1).expect("scenario");
-    let config = WalkerConfig::default();
-    let mut body = SimulatedWalker::new(&scenario, &config).expect("walker");
-    let mut estimator = OnboardEstimator::new(
-        EstimatorConfig::default(),
-        *body.camera(),
-        body.camera_mount(),
-        0.0,
-    );
-    let start: Isometry3<f64> = body.map_from_body();
+    let (mut body, mut estimator, start) = walker_at_scaffold_start();
     let h = 0.0025;
     let mut last = estimator.odom_from_body().translation.vector;
     let (mut max_step, mut worst) = (0.0_f64, 0.0_f64);
