@@ -56,6 +56,16 @@ pub(crate) struct RelativePrior {
     pub information: Matrix6<f64>,
 }
 
+/// Prior on a pose in the world frame: `world_from_camera` rotation error
+/// `Log(R_wc R_prior⁻¹)` (world axes) and camera-centre error, with an information
+/// matrix that may leave directions free (e.g. a gravity prior holds roll and pitch only).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PosePrior {
+    pub pose: usize,
+    pub world_from_camera: Isometry3<f64>,
+    pub information: Matrix6<f64>,
+}
+
 /// A sparse bundle adjustment problem over camera model `C`.
 ///
 /// Poses are `camera_from_world`. Relative-pose priors use the tangent ordering
@@ -67,6 +77,7 @@ pub struct Problem<C: Projection> {
     pub(crate) points: Vec<Point3<f64>>,
     pub(crate) observations: Vec<Observation>,
     pub(crate) priors: Vec<RelativePrior>,
+    pub(crate) pose_priors: Vec<PosePrior>,
 }
 
 impl<C: Projection> Problem<C> {
@@ -78,6 +89,7 @@ impl<C: Projection> Problem<C> {
             points: Vec::new(),
             observations: Vec::new(),
             priors: Vec::new(),
+            pose_priors: Vec::new(),
         }
     }
 
@@ -161,6 +173,35 @@ impl<C: Projection> Problem<C> {
             a: a.0,
             b: b.0,
             a_from_b,
+            information,
+        });
+        Ok(())
+    }
+
+    /// Adds a prior on where a pose is in the world: `information` (rotation about the
+    /// world axes first, then the camera centre in world coordinates) must be symmetric
+    /// positive semi-definite, so a gravity prior can hold roll and pitch and leave yaw and
+    /// position free, and a gauge prior can hold position and yaw tightly.
+    pub fn add_pose_prior(
+        &mut self,
+        pose: PoseId,
+        world_from_camera: Isometry3<f64>,
+        information: Matrix6<f64>,
+    ) -> Result<(), ProblemError> {
+        self.check_pose(pose)?;
+        let scale = information.abs().max();
+        let symmetric = (information - information.transpose()).abs().max() <= 1e-9 * scale;
+        let semi_definite = information.iter().all(|x| x.is_finite())
+            && scale > 0.0
+            && (information + Matrix6::identity() * (1e-9 * scale))
+                .cholesky()
+                .is_some();
+        if !symmetric || !semi_definite {
+            return Err(ProblemError::BadInformation);
+        }
+        self.pose_priors.push(PosePrior {
+            pose: pose.0,
+            world_from_camera,
             information,
         });
         Ok(())

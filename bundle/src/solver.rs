@@ -15,7 +15,7 @@ use tracing::debug;
 
 use crate::geometry::{adjoint, retract, rotation_matrix, skew, so3_left_jacobian_inv};
 use crate::loss::RobustLoss;
-use crate::problem::{Problem, RelativePrior};
+use crate::problem::{PosePrior, Problem, RelativePrior};
 use crate::projection::Projection;
 use crate::schur::{CB, CamMat, CamPt, CamVec, Normal, Reduced};
 
@@ -207,7 +207,10 @@ impl<'a, C: Projection> Solver<'a, C> {
             converged: false,
             termination: Termination::Empty,
         };
-        if self.problem.observations.is_empty() && self.problem.priors.is_empty() {
+        if self.problem.observations.is_empty()
+            && self.problem.priors.is_empty()
+            && self.problem.pose_priors.is_empty()
+        {
             summary.converged = true;
             return summary;
         }
@@ -329,6 +332,10 @@ impl<'a, C: Projection> Solver<'a, C> {
             );
             eval.cost += 0.5 * r.dot(&(prior.information * r));
         }
+        for prior in &self.problem.pose_priors {
+            let r = pose_prior_residual(&state.poses[prior.pose], &prior.world_from_camera);
+            eval.cost += 0.5 * r.dot(&(prior.information * r));
+        }
         eval
     }
 
@@ -376,7 +383,21 @@ impl<'a, C: Projection> Solver<'a, C> {
         for prior in &problem.priors {
             self.linearize_prior(prior, &mut lin);
         }
+        for prior in &problem.pose_priors {
+            self.linearize_pose_prior(prior, &mut lin);
+        }
         lin
+    }
+
+    fn linearize_pose_prior(&self, prior: &PosePrior, lin: &mut Linearization) {
+        let (r, j) = pose_prior_jacobian(&self.state.poses[prior.pose], &prior.world_from_camera);
+        let info = &prior.information;
+        lin.eval.cost += 0.5 * r.dot(&(info * r));
+        if let Some(s) = self.slot[prior.pose] {
+            let jt = j.transpose() * info;
+            lin.u[s].fixed_view_mut::<6, 6>(0, 0).add_assign(&(jt * j));
+            lin.gc[s].fixed_rows_mut::<6>(0).add_assign(&(jt * r));
+        }
     }
 
     fn linearize_prior(&self, prior: &RelativePrior, lin: &mut Linearization) {
@@ -577,6 +598,34 @@ pub(crate) fn prior_jacobians(
     (r, ja, jb)
 }
 
+/// Error of a pose prior in world terms: (Log(R_wc R_prior⁻¹), c − c_prior), where
+/// `R_wc` is the camera's orientation in the world and `c` its centre.
+pub(crate) fn pose_prior_residual(
+    camera_from_world: &Isometry3<f64>,
+    world_from_camera: &Isometry3<f64>,
+) -> Vector6<f64> {
+    let current = camera_from_world.inverse();
+    let phi = (current.rotation * world_from_camera.rotation.inverse()).scaled_axis();
+    let dc = current.translation.vector - world_from_camera.translation.vector;
+    Vector6::new(phi.x, phi.y, phi.z, dc.x, dc.y, dc.z)
+}
+
+/// Pose prior residual with its Jacobian in the left perturbation of the
+/// `camera_from_world` pose: `R_wc ← Exp(−R_wc ω) R_wc` and `c ← c − R_wc v`.
+pub(crate) fn pose_prior_jacobian(
+    camera_from_world: &Isometry3<f64>,
+    world_from_camera: &Isometry3<f64>,
+) -> (Vector6<f64>, Matrix6<f64>) {
+    let r = pose_prior_residual(camera_from_world, world_from_camera);
+    let r_wc = rotation_matrix(camera_from_world).transpose();
+    let phi = Vector3::new(r[0], r[1], r[2]);
+    let mut j = Matrix6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(-so3_left_jacobian_inv(&phi) * r_wc));
+    j.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-r_wc));
+    (r, j)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -594,6 +643,31 @@ mod tests {
         let mut d = Vector6::zeros();
         d[i] = h;
         d
+    }
+
+    #[test]
+    fn pose_prior_jacobian_matches_finite_differences() {
+        let camera_from_world = pose(0.3, -0.2, 0.5, 1.0, -2.0, 0.5);
+        let world_from_camera = pose(0.25, -0.1, 0.45, 0.9, -1.9, 0.6).inverse();
+        let (r, j) = pose_prior_jacobian(&camera_from_world, &world_from_camera);
+        assert!((r - pose_prior_residual(&camera_from_world, &world_from_camera)).norm() < 1e-12);
+        let h = 1e-6;
+        for i in 0..6 {
+            let plus = pose_prior_residual(
+                &retract(&camera_from_world, &unit(i, h)),
+                &world_from_camera,
+            );
+            let minus = pose_prior_residual(
+                &retract(&camera_from_world, &unit(i, -h)),
+                &world_from_camera,
+            );
+            let fd = (plus - minus) / (2.0 * h);
+            assert!(
+                (fd - j.column(i)).norm() < 1e-6,
+                "col {i}: {fd} vs {}",
+                j.column(i)
+            );
+        }
     }
 
     #[test]

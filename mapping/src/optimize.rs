@@ -1,13 +1,28 @@
 //! Joint bundle adjustment of the merged map: every merged keyframe pose and map
-//! landmark, reprojection residuals under a robust loss, and odometry priors between
+//! landmark, reprojection residuals under a robust loss, odometry priors between
 //! consecutive keyframes of each trajectory (relative motion and its uncertainty from the
-//! keyframes' covariances). The solver is the `bundle` crate; this module only builds its
-//! problem from the map and writes the result back.
+//! keyframes' covariances), and a gravity prior on every keyframe. The solver is the
+//! `bundle` crate; this module only builds its problem from the map and writes the result
+//! back.
+//!
+//! Keyframes come from gravity-aligned odometry (visual-inertial on the drone, the legged
+//! EKF on the walker): position and yaw drift, so their covariance grows and the growth
+//! between two keyframes is the uncertainty of the relative motion; roll and pitch are
+//! observed through gravity, so their variance stays bounded and does not say how well
+//! the relative tilt is known. Tilt is therefore held by a per-keyframe gravity prior and
+//! the relative prior gets the two keyframes' tilt variances summed (the bound for errors
+//! of unknown correlation). Treating the bounded tilt variance like drift made the
+//! relative tilt priors 10× too tight, which bent and shrank the drone's map (seed 2: ATE
+//! 0.20 m before adjustment, 0.36 m after).
+//!
+//! Gauge: the map frame's position and heading are those of the first keyframe of the
+//! first trajectory, held by a tight prior on its position and yaw only, so that its
+//! tilt, measured like every other keyframe's, is not frozen into the map.
 
 use std::collections::HashMap;
 
 use bundle::{PoseId, Problem, RobustLoss, SolverOptions, Summary};
-use nalgebra::{Matrix3, Matrix6, SymmetricEigen};
+use nalgebra::{Isometry3, Matrix3, Matrix6, SymmetricEigen, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::map::{LandmarkMap, ObservationRef};
@@ -21,6 +36,10 @@ pub struct OptimizeConfig {
     /// in m), so that directions the odometry claims perfect stay finite.
     pub prior_floor_rad: f64,
     pub prior_floor_m: f64,
+    /// Standard deviation of the gauge prior on the first keyframe's position (m) and
+    /// yaw (rad): small enough to define the frame, large enough to keep the reduced
+    /// system well conditioned.
+    pub gauge_sigma: f64,
 }
 
 impl Default for OptimizeConfig {
@@ -33,6 +52,7 @@ impl Default for OptimizeConfig {
             },
             prior_floor_rad: 2e-4,
             prior_floor_m: 5e-4,
+            gauge_sigma: 1e-6,
         }
     }
 }
@@ -45,6 +65,7 @@ pub struct OptimizeReport {
     pub landmarks: usize,
     pub observations: usize,
     pub priors: usize,
+    pub gravity_priors: usize,
 }
 
 /// Optimizes all merged keyframes and map landmarks together and writes the result back
@@ -74,6 +95,7 @@ fn solve_once(map: &mut LandmarkMap, config: &OptimizeConfig) -> Option<Optimize
     let mut problem = Problem::new(map.camera);
     let poses = add_poses(map, &mut problem);
     let priors = add_priors(map, &poses, &mut problem, config);
+    let gravity_priors = add_gravity_priors(map, &poses, &mut problem, config);
     let sigma = map.config.triangulate.pixel_sigma_px;
     let (points, observations) = add_landmarks(map, &poses, &mut problem, sigma);
     if observations == 0 {
@@ -93,6 +115,7 @@ fn solve_once(map: &mut LandmarkMap, config: &OptimizeConfig) -> Option<Optimize
         landmarks: points.len(),
         observations,
         priors,
+        gravity_priors,
     })
 }
 
@@ -109,10 +132,9 @@ fn add_poses(map: &LandmarkMap, problem: &mut Problem<vision::Camera>) -> PoseIn
             let Some(map_from_camera) = trajectory.map_from_camera(seq) else {
                 continue;
             };
-            let fixed = poses.is_empty();
             poses.insert(
                 (t as u32, seq),
-                problem.add_pose(map_from_camera.inverse(), fixed),
+                problem.add_pose(map_from_camera.inverse(), false),
             );
         }
     }
@@ -147,15 +169,84 @@ fn add_priors(
     count
 }
 
+/// A gravity prior on every keyframe: its tilt as the odometry measured it, with the
+/// odometry's tilt variance; on the gauge keyframe also its current position and yaw.
+fn add_gravity_priors(
+    map: &LandmarkMap,
+    poses: &PoseIndex,
+    problem: &mut Problem<vision::Camera>,
+    config: &OptimizeConfig,
+) -> usize {
+    let gauge = map
+        .trajectories
+        .iter()
+        .position(|t| t.map_from_odom.is_some())
+        .and_then(|t| {
+            let first = map.trajectories[t].keyframes().next()?;
+            Some((t as u32, first.keyframe.seq))
+        });
+    let mut count = 0;
+    for (t, trajectory) in map.trajectories.iter().enumerate() {
+        for entry in trajectory.keyframes() {
+            let key = (t as u32, entry.keyframe.seq);
+            let (Some(&pose), Some(map_from_camera)) =
+                (poses.get(&key), trajectory.map_from_camera(key.1))
+            else {
+                continue;
+            };
+            let target = with_measured_tilt(&map_from_camera, &entry.keyframe.odom_from_camera);
+            let tilt_variance = tilt_variance(&entry.keyframe.covariance, config);
+            let mut information = Vector6::zeros();
+            information[0] = 1.0 / tilt_variance;
+            information[1] = 1.0 / tilt_variance;
+            if Some(key) == gauge {
+                let held = config.gauge_sigma.powi(-2);
+                for i in 2..6 {
+                    information[i] = held;
+                }
+            }
+            let information = Matrix6::from_diagonal(&information);
+            count += usize::from(problem.add_pose_prior(pose, target, information).is_ok());
+        }
+    }
+    count
+}
+
+/// `map_from_camera` tilted (about a horizontal axis, so its yaw and position stay) until
+/// the camera's up direction is the one the gravity-aligned odometry measured.
+fn with_measured_tilt(
+    map_from_camera: &Isometry3<f64>,
+    odom_from_camera: &Isometry3<f64>,
+) -> Isometry3<f64> {
+    let up_in_camera = odom_from_camera.rotation.inverse() * Vector3::z();
+    let up_now = map_from_camera.rotation * up_in_camera;
+    let level = UnitQuaternion::rotation_between(&up_now, &Vector3::z())
+        .unwrap_or_else(UnitQuaternion::identity);
+    Isometry3::from_parts(
+        map_from_camera.translation,
+        level * map_from_camera.rotation,
+    )
+}
+
+/// The larger of the odometry's roll and pitch variances, floored.
+fn tilt_variance(covariance: &Matrix6<f64>, config: &OptimizeConfig) -> f64 {
+    let variance = covariance[(3, 3)].max(covariance[(4, 4)]);
+    let floor = config.prior_floor_rad.powi(2);
+    if variance.is_finite() {
+        variance.max(floor)
+    } else {
+        floor
+    }
+}
+
 /// Information of the relative motion a → b in camera b's tangent space (rotation,
-/// translation): the growth of the odometry covariance between the two keyframes,
-/// rotated into camera b and floored.
+/// translation): [`relative_covariance`] rotated into camera b and floored.
 pub fn relative_information(
     a: &crate::Keyframe,
     b: &crate::Keyframe,
     config: &OptimizeConfig,
 ) -> Matrix6<f64> {
-    let growth = b.covariance - a.covariance;
+    let growth = relative_covariance(a, b);
     // Reorder (translation, rotation) to (rotation, translation).
     let mut reordered = Matrix6::zeros();
     let map = [3, 4, 5, 0, 1, 2];
@@ -186,6 +277,35 @@ pub fn relative_information(
         Some(information) => 0.5 * (information + information.transpose()),
         None => floor_information(config),
     }
+}
+
+/// Covariance of the odometry's motion from keyframe a to b, in the odometry frame
+/// (translation, rotation): what the drift added between them, `Σ_b − F Σ_a Fᵀ`, where
+/// `F` carries a's heading error over the lever `p_b − p_a` (`δp_b = δp_a + δθ_a × d`).
+/// The plain difference `Σ_b − Σ_a` is not it: far from the odometry origin the heading
+/// error's correlation with position dominates that difference and can make it claim a
+/// direction known to the millimetre. The bounded tilt gets the two keyframes' variances
+/// summed (module docs).
+pub fn relative_covariance(a: &crate::Keyframe, b: &crate::Keyframe) -> Matrix6<f64> {
+    let drifting = |c: &Matrix6<f64>| {
+        let mut c = *c;
+        for i in 3..5 {
+            c.row_mut(i).fill(0.0);
+            c.column_mut(i).fill(0.0);
+        }
+        c
+    };
+    let lever = b.odom_from_camera.translation.vector - a.odom_from_camera.translation.vector;
+    let mut f = Matrix6::identity();
+    f.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(-lever.cross_matrix()));
+    let mut q = drifting(&b.covariance) - f * drifting(&a.covariance) * f.transpose();
+    for i in 3..5 {
+        for j in 3..5 {
+            q[(i, j)] = a.covariance[(i, j)] + b.covariance[(i, j)];
+        }
+    }
+    q
 }
 
 /// The strongest prior the floors allow, for covariances that cannot be used.
