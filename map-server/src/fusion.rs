@@ -187,5 +187,6 @@ fn fuse_depth(
         noise: wire::noise_model(&batch.noise),
         max_height_m: batch.max_height_m,
         sensor_tilt_variance_rad2: 0.0,
+        sensor_height_variance_m2: 0.0,
     })
 }

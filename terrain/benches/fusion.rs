@@ -23,6 +23,7 @@ fn fusion(c: &mut Criterion) {
         noise: RangeNoiseModel::laser(),
         max_height_m: Some(0.5),
         sensor_tilt_variance_rad2: 0.0,
+        sensor_height_variance_m2: 0.0,
     };
     let mut fast_map = ElevationMap::new(common::scaffold_geometry());
     let mut slow_map = ElevationMap::new(common::scaffold_geometry());

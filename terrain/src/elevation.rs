@@ -91,6 +91,11 @@ pub struct RangeScan<'a> {
     /// height by its horizontal distance times `δφ` (the rotation term of the
     /// elevation-mapping error model of [18]). Zero when the pose is known.
     pub sensor_tilt_variance_rad2: f32,
+    /// Variance of the sensor's height in the map, m²: added to every point (the
+    /// translation term of the same model). A robot that re-measures the same cells from a
+    /// pose whose height jitters would otherwise see each upward jitter outside the gate
+    /// as an obstacle and keep it (higher measurements replace). Zero when the pose is known.
+    pub sensor_height_variance_m2: f32,
 }
 
 /// Per-outcome counts of one [`ElevationMap::fuse_scan`] call.
@@ -338,7 +343,8 @@ impl ElevationMap {
             }
             let range_m = range2.sqrt();
             let variance_m2 = scan.noise.height_variance_m2(range_m, dz_m / range_m)
-                + scan.sensor_tilt_variance_rad2 * (range2 - dz_m * dz_m).max(0.0);
+                + scan.sensor_tilt_variance_rad2 * (range2 - dz_m * dz_m).max(0.0)
+                + scan.sensor_height_variance_m2;
             let (col, row) = (gx as u32, gy as u32);
             let i = row as usize * cols_usize + col as usize;
             counts[self.fuse_linear(i, z_m, variance_m2) as usize] += 1;
@@ -737,6 +743,7 @@ mod tests {
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(0.5),
             sensor_tilt_variance_rad2: 0.0,
+            sensor_height_variance_m2: 0.0,
         };
         let mut fast = ElevationMap::new(geo());
         let mut slow = ElevationMap::new(geo());
@@ -800,6 +807,7 @@ mod tests {
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(0.45),
             sensor_tilt_variance_rad2: 0.0,
+            sensor_height_variance_m2: 0.0,
         };
         let mut map = ElevationMap::new(geo());
         let stats = map.fuse_scan(&scan);

@@ -42,6 +42,10 @@ pub struct WalkerConfig {
     pub estimator: EstimatorConfig,
     pub laser_period_s: f64,
     pub laser_enabled: bool,
+    /// Laser points farther than this are not fused: far hits come at grazing incidence,
+    /// where the pose's heading and position errors move them across cell and edge
+    /// boundaries, and the walker's own cells are never overwritten by the server's.
+    pub laser_fusion_range_m: f64,
     /// The walker stands still when its newest terrain is older than this.
     pub max_map_age_s: f64,
     /// A run succeeds when the true position ends within this distance of the goal.
@@ -68,6 +72,7 @@ impl Default for WalkerConfig {
             estimator: EstimatorConfig::default(),
             laser_period_s: 0.1,
             laser_enabled: true,
+            laser_fusion_range_m: 3.0,
             max_map_age_s: 0.5,
             success_radius_m: 0.3,
             time_limit_s: 400.0,

@@ -1,5 +1,11 @@
 //! The walker's own terrain: server batches fill what it has not measured, its laser
-//! fuses at once, and traversability follows every change in the changed area only.
+//! wins at once, and traversability follows every change in the changed area only.
+//!
+//! The laser fuses into a map of its own, and each cell it has measured is copied from
+//! there. Fused on top of the server's value instead, a laser reading below it fell
+//! outside the gate and was rejected (only higher readings replace), so a cell the server
+//! had first published too high (an early drone pose, corrected later) stayed wrong on the
+//! walker, which from then on also ignored the server's correction.
 
 use std::collections::BTreeMap;
 
@@ -16,8 +22,9 @@ pub struct LocalTerrain {
     /// (known heights around them differ by more than the critical step) set to 0.
     planning: Grid<f32>,
     gap_radius_cells: u32,
-    /// Cells this walker's own laser has measured: server data never overwrites them.
-    measured_here: Grid<bool>,
+    /// The laser's measurements alone; where it has a cell, that cell is the walker's
+    /// own and server data never overwrites it.
+    own: ElevationMap,
     /// Laser-measured cells since the last patch, latest state per cell.
     unsent_laser_cells: BTreeMap<CellIndex, CellUpdate>,
     /// Rectangle changed since the navigator last looked.
@@ -32,7 +39,7 @@ impl LocalTerrain {
         let traversability = TraversabilityMap::compute(&elevation, &params);
         Self {
             planning: traversability.traversability.clone(),
-            measured_here: Grid::filled(geometry, false),
+            own: ElevationMap::with_params(geometry, *elevation.params()),
             gap_radius_cells: (gap_radius_m / geometry.resolution_m).round().max(1.0) as u32,
             elevation,
             traversability,
@@ -61,7 +68,7 @@ impl LocalTerrain {
         let fresh: Vec<CellUpdate> = cells
             .iter()
             .copied()
-            .filter(|u| self.measured_here.get(u.cell).is_some_and(|own| !own))
+            .filter(|u| self.own.heights().get(u.cell).is_some_and(|h| h.is_nan()))
             .collect();
         let changed = self.elevation.overwrite_cells(&fresh);
         // Filled cells came from the server; they are not the walker's news to report.
@@ -70,11 +77,14 @@ impl LocalTerrain {
         changed
     }
 
-    /// The walker's laser wins at once: Kalman/Mahalanobis fusion of the scan.
+    /// The walker's laser wins at once: Kalman/Mahalanobis fusion of the scan with the
+    /// laser's earlier measurements only (module docs).
     pub fn fuse_laser(&mut self, scan: &RangeScan) -> CellRect {
-        let changed = self.elevation.fuse_scan(scan).changed;
-        for update in self.elevation.take_changed() {
-            self.measured_here[update.cell] = true;
+        let changed = self.own.fuse_scan(scan).changed;
+        let updates = self.own.take_changed();
+        self.elevation.overwrite_cells(&updates);
+        self.elevation.take_changed();
+        for update in updates {
             self.unsent_laser_cells.insert(update.cell, update);
         }
         self.note_change(changed);

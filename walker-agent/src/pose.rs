@@ -31,6 +31,11 @@ impl PoseEstimate {
         self.covariance[3 * 6 + 3].max(self.covariance[4 * 6 + 4])
     }
 
+    /// The variance of the body's height in the map, m².
+    pub fn height_variance_m2(&self) -> f64 {
+        self.covariance[2 * 6 + 2]
+    }
+
     /// Planar body pose in the odometry (control) frame.
     pub fn odom_pose2(&self) -> Pose2 {
         let t = self.odom_from_body.translation.vector;

@@ -336,15 +336,18 @@ impl Walker {
         }
         self.next_laser_s = self.now_s + self.config.laser_period_s;
         let map_from_laser: Isometry3<f64> = estimate.map_from_body * self.body.laser_mount();
-        let points = self
-            .body
-            .scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
+        let range2 = self.config.laser_fusion_range_m.powi(2) as f32;
+        let mut points =
+            self.body
+                .scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
+        points.retain(|p| p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= range2);
         let scan = RangeScan {
             map_from_sensor: map_from_laser,
             points_in_sensor: &points,
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(estimate.map_from_body.translation.z as f32),
             sensor_tilt_variance_rad2: self.laser_tilt_variance_rad2(estimate),
+            sensor_height_variance_m2: self.laser_height_variance_m2(estimate),
         };
         self.terrain.fuse_laser(&scan);
         self.last_laser_s = self.now_s;
@@ -357,6 +360,15 @@ impl Walker {
     fn laser_tilt_variance_rad2(&self, estimate: &PoseEstimate) -> f32 {
         match self.config.poses {
             crate::config::PoseSource::Estimated => estimate.tilt_variance_rad2() as f32,
+            crate::config::PoseSource::GroundTruth => 0.0,
+        }
+    }
+
+    /// How uncertain the laser's height in the map is: the estimate's vertical position
+    /// variance on estimated poses, none on ground truth.
+    fn laser_height_variance_m2(&self, estimate: &PoseEstimate) -> f32 {
+        match self.config.poses {
+            crate::config::PoseSource::Estimated => estimate.height_variance_m2() as f32,
             crate::config::PoseSource::GroundTruth => 0.0,
         }
     }

@@ -58,6 +58,7 @@ fn fusion(figures: &mut BTreeMap<String, f64>, geometry: terrain::GridGeometry) 
         noise: RangeNoiseModel::stereo_depth(),
         max_height_m: None,
         sensor_tilt_variance_rad2: 0.0,
+        sensor_height_variance_m2: 0.0,
     };
     let fast = median_s(9, || {
         ElevationMap::new(geometry).fuse_scan(&scan);
