@@ -33,6 +33,10 @@ pub struct EstimatorConfig {
     /// Error of the served map itself, added to every localization's covariance.
     pub map_position_sigma_m: f64,
     pub map_rotation_sigma_rad: f64,
+    /// A map pose whose tilt disagrees with the EKF's by more than this is refused. Both
+    /// frames are gravity aligned, and the EKF's roll and pitch are good to about 1°, so
+    /// a PnP pose from few inliers that is tilted by more is a wrong one.
+    pub max_tilt_disagreement_rad: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -51,6 +55,7 @@ impl Default for EstimatorConfig {
             index_rebuild_period_s: 1.0,
             map_position_sigma_m: 0.05,
             map_rotation_sigma_rad: 0.5f64.to_radians(),
+            max_tilt_disagreement_rad: 3f64.to_radians(),
         }
     }
 }
@@ -181,8 +186,19 @@ impl OnboardEstimator {
         if let Some(Ok(pose)) = result {
             record.correspondences = pose.correspondences;
             record.inliers = pose.inliers;
-            record.accepted = true;
             let map_pose = self.body_pose(t_s, &pose);
+            let tilt = tilt_between(&map_pose.map_from_body, &self.ekf.odom_from_body());
+            if tilt > self.config.max_tilt_disagreement_rad {
+                tracing::debug!(
+                    t_s,
+                    inliers = pose.inliers,
+                    tilt_deg = tilt.to_degrees(),
+                    "localization refused: its tilt disagrees with the EKF's"
+                );
+                self.log.push(record);
+                return record;
+            }
+            record.accepted = true;
             let t = map_pose.map_from_body.translation.vector;
             record.map_from_body = Some([
                 t.x,
@@ -268,4 +284,11 @@ impl OnboardEstimator {
             self.index_built_s = t_s;
         }
     }
+}
+
+/// The angle between the up directions of two gravity-aligned body poses, each seen from
+/// its body: zero when they agree on roll and pitch, whatever their yaw.
+fn tilt_between(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    let up = nalgebra::Vector3::z();
+    (a.rotation.inverse() * up).angle(&(b.rotation.inverse() * up))
 }

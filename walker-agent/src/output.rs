@@ -22,6 +22,8 @@ pub struct RunArtifacts<'a> {
     pub drone_trajectory: Vec<[f64; 2]>,
     /// Per camera frame: keypoints, matches, inliers (the paper's Fig. 9).
     pub localization_log: &'a [crate::estimator::LocalizationRecord],
+    /// Each localization's error against the truth.
+    pub localization_errors: &'a [crate::pose_score::LocalizationError],
     /// (t, true xy, estimated map-frame xy) of the walker every 0.1 s.
     pub pose_track: &'a [crate::pose_score::TrackPoint],
 }
@@ -62,6 +64,9 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
     let log = serde_json::to_string_pretty(artifacts.localization_log)?;
     std::fs::write(out.join("localization_log.json"), log + "\n")
         .context("writing localization_log.json")?;
+    let errors = serde_json::to_string(artifacts.localization_errors)?;
+    std::fs::write(out.join("localization_errors.json"), errors + "\n")
+        .context("writing localization_errors.json")?;
     let track = serde_json::to_string(artifacts.pose_track)?;
     std::fs::write(out.join("walker_track.json"), track + "\n")
         .context("writing walker_track.json")?;

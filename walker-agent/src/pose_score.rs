@@ -21,6 +21,16 @@ pub struct TrackPoint {
     pub odometry: [f64; 2],
 }
 
+/// One accepted localization against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct LocalizationError {
+    pub t_s: f64,
+    pub inliers: usize,
+    /// Map-frame position error (x, y, z), m.
+    pub error_m: [f64; 3],
+    pub yaw_error_deg: f64,
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct PoseScore {
     estimation_sq_m2: f64,
@@ -35,6 +45,8 @@ pub struct PoseScore {
     wrong_poses: u64,
     /// Every 0.1 s, for the trajectory picture.
     pub track: Vec<TrackPoint>,
+    /// Every localization, written beside the report.
+    pub localization_errors: Vec<LocalizationError>,
 }
 
 impl PoseScore {
@@ -91,9 +103,15 @@ impl PoseScore {
         let Some([x, y, z, yaw]) = record.map_from_body else {
             return;
         };
-        let t = truth.translation.vector;
-        let e2 = (Vector3::new(x, y, z) - t).norm_squared();
+        let error = Vector3::new(x, y, z) - truth.translation.vector;
+        let e2 = error.norm_squared();
         let yaw_err = wrap(yaw - truth.rotation.euler_angles().2);
+        self.localization_errors.push(LocalizationError {
+            t_s: record.t_s,
+            inliers: record.inliers,
+            error_m: error.into(),
+            yaw_error_deg: yaw_err.to_degrees(),
+        });
         self.localization_sq_m2 += e2;
         self.localization_yaw_sq_rad2 += yaw_err * yaw_err;
         self.localizations += 1;

@@ -534,6 +534,7 @@ impl Walker {
             start: self.start,
             drone_trajectory,
             localization_log: self.estimator.localization_log(),
+            localization_errors: &self.pose_score.localization_errors,
             pose_track: &self.pose_score.track,
         }
     }
