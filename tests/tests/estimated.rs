@@ -102,3 +102,28 @@ async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_in_both_modes() {
     }
     assert!(failures.is_empty(), "failed: {failures:#?}");
 }
+
+/// Control: with map poses switched off after the first one, the EKF runs on IMU and legs
+/// alone and its drift must show, as a failed mission or a map-frame error past 0.3 m.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_localization_the_walker_drifts() {
+    let opts = MissionOptions {
+        scenario: "scaffold".into(),
+        seed: 1,
+        mode: Mode::Sequential,
+        poses: PoseSource::Estimated,
+        localization: false,
+        ..Default::default()
+    };
+    let report = run_in_process(&opts).await.expect("mission runs");
+    let est = report.estimation.as_ref().expect("the EKF ran");
+    eprintln!(
+        "localization off: success {}, EKF RMSE {:?} m, max error {:.3} m",
+        report.success, est.position_rmse_m, est.max_position_error_m
+    );
+    assert!(
+        !report.success || est.max_position_error_m > 0.3,
+        "dead reckoning alone stayed within 0.3 m: {}",
+        serde_json::to_string_pretty(&report).unwrap_or_default()
+    );
+}
