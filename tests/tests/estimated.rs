@@ -7,13 +7,19 @@ use tandem::{MissionOptions, run_in_process};
 use walker_agent::{MissionReport, Mode};
 
 async fn estimated(seed: u64, mode: Mode) -> MissionReport {
+    on_estimates("scaffold", seed, mode).await
+}
+
+async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
     let opts = MissionOptions {
-        scenario: "scaffold".into(),
+        scenario: scenario.into(),
         seed,
         mode,
         poses: PoseSource::Estimated,
         // Pictures and logs to look at when a run fails.
-        out: Some(std::env::temp_dir().join(format!("tandem-estimated-{mode:?}-{seed}"))),
+        out: Some(
+            std::env::temp_dir().join(format!("tandem-estimated-{scenario}-{mode:?}-{seed}")),
+        ),
         ..Default::default()
     };
     run_in_process(&opts).await.expect("mission runs")
@@ -58,18 +64,18 @@ async fn scaffold_succeeds_on_estimated_poses() {
     assert!(mapping.landmarks_served < mapping.landmarks_before_prune);
 }
 
-/// Runs five seeds in `mode`, then fails listing every run that missed: it must succeed
+/// Runs seeds 1 to `seeds` in `mode`, then fails listing every run that missed: it must succeed
 /// with no wrong pose, a heading good to a degree and a control frame that never jumps.
 /// Position errors are bounded by the map's own accuracy, so they are checked loosely
 /// (`bound_m`) and reported in full on failure.
-async fn five_seeds(mode: Mode, bound_m: f64) {
+async fn sweep(scenario: &str, seeds: u64, mode: Mode, bound_m: f64) {
     let mut failures = Vec::new();
-    for seed in 1..=5 {
-        let report = estimated(seed, mode).await;
+    for seed in 1..=seeds {
+        let report = on_estimates(scenario, seed, mode).await;
         let loc = report.localization.as_ref().expect("localization ran");
         let est = report.estimation.as_ref().expect("the EKF ran");
         let line = format!(
-            "{mode:?} seed {seed}: success {}, localized {}/{}, RMSE {:.3} m, yaw {:.2}°, \
+            "{scenario} {mode:?} seed {seed}: success {}, localized {}/{}, RMSE {:.3} m, yaw {:.2}°, \
              wrong {}, EKF {:.3} m, jump {:.4} m",
             report.success,
             loc.successes,
@@ -98,16 +104,23 @@ async fn five_seeds(mode: Mode, bound_m: f64) {
 /// leaves some seeds' maps 5 cm off near the deck: 3–9 cm localization RMSE measured.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_sequential() {
-    five_seeds(Mode::Sequential, 0.1).await;
+    sweep("scaffold", 5, Mode::Sequential, 0.1).await;
 }
 
 /// Five seeds while the drone is still mapping: the walker localizes in a map whose drift
 /// the drone has not yet closed (up to 14 cm measured).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "about one concurrent run in fifteen stalls on the walkway (walker stands, no \
-            new plan) and the cause is not found yet; run with --run-ignored all"]
+#[ignore = "about one concurrent run in twenty stalls at the ramp's top: the walker's laser \
+            and the drone place the ramp's west edge a few cm apart, the doubled edge leaves \
+            less than the 0.56 m footprint and every plan fails; run with --run-ignored all"]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_concurrent() {
-    five_seeds(Mode::Concurrent, 0.2).await;
+    sweep("scaffold", 5, Mode::Concurrent, 0.2).await;
+}
+
+/// The 40 m rubble field, three seeds: localization 4–5 cm and 0.1° RMSE measured.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
+    sweep("rubble", 3, Mode::Sequential, 0.1).await;
 }
 
 /// Control: with map poses switched off after the first one, the EKF runs on IMU and legs
