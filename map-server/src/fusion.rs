@@ -96,8 +96,16 @@ impl TeamTerrain {
             self.map.variances().as_slice(),
         );
         let (new_h, new_v) = (fresh.heights().as_slice(), fresh.variances().as_slice());
+        // A cell re-fused to within a millimetre and 10 % of its variance is not news: a
+        // bundle adjustment that nudges every keyframe would otherwise republish the whole
+        // map each round, and a walker catching up after a partition could not fetch it.
+        let news = |i: usize| {
+            old_h[i].is_nan()
+                || (new_h[i] - old_h[i]).abs() > 1e-3
+                || (new_v[i] - old_v[i]).abs() > 0.1 * old_v[i]
+        };
         let changed: Vec<CellUpdate> = (0..new_h.len())
-            .filter(|&i| !new_h[i].is_nan() && (new_h[i] != old_h[i] || new_v[i] != old_v[i]))
+            .filter(|&i| !new_h[i].is_nan() && news(i))
             .map(|i| CellUpdate {
                 cell: self.map.geometry().from_linear(i),
                 height_m: new_h[i],
