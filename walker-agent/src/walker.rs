@@ -341,35 +341,30 @@ impl Walker {
             self.body
                 .scan_laser(self.now_s, self.config.laser_period_s, &mut self.rng);
         points.retain(|p| p[0] * p[0] + p[1] * p[1] + p[2] * p[2] <= range2);
+        let (tilt_variance, height_variance) = self.laser_pose_variances(estimate);
         let scan = RangeScan {
             map_from_sensor: map_from_laser,
             points_in_sensor: &points,
             noise: RangeNoiseModel::laser(),
             max_height_m: Some(estimate.map_from_body.translation.z as f32),
-            sensor_tilt_variance_rad2: self.laser_tilt_variance_rad2(estimate),
-            sensor_height_variance_m2: self.laser_height_variance_m2(estimate),
+            sensor_tilt_variance_rad2: tilt_variance,
+            sensor_height_variance_m2: height_variance,
         };
         self.terrain.fuse_laser(&scan);
         self.last_laser_s = self.now_s;
         self.recorder.laser_fused(self.now_s, &self.terrain);
     }
 
-    /// How uncertain the laser's tilt is: the estimator's roll and pitch variance on
-    /// estimated poses; none on ground truth (whose covariance is only what telemetry
-    /// claims).
-    fn laser_tilt_variance_rad2(&self, estimate: &PoseEstimate) -> f32 {
+    /// How uncertain the laser's pose in the map is, as (tilt variance rad², height
+    /// variance m²): the estimator's on estimated poses; none on ground truth (whose
+    /// covariance is only what telemetry claims).
+    fn laser_pose_variances(&self, estimate: &PoseEstimate) -> (f32, f32) {
         match self.config.poses {
-            crate::config::PoseSource::Estimated => estimate.tilt_variance_rad2() as f32,
-            crate::config::PoseSource::GroundTruth => 0.0,
-        }
-    }
-
-    /// How uncertain the laser's height in the map is: the estimate's vertical position
-    /// variance on estimated poses, none on ground truth.
-    fn laser_height_variance_m2(&self, estimate: &PoseEstimate) -> f32 {
-        match self.config.poses {
-            crate::config::PoseSource::Estimated => estimate.height_variance_m2() as f32,
-            crate::config::PoseSource::GroundTruth => 0.0,
+            crate::config::PoseSource::Estimated => (
+                estimate.tilt_variance_rad2() as f32,
+                estimate.height_variance_m2() as f32,
+            ),
+            crate::config::PoseSource::GroundTruth => (0.0, 0.0),
         }
     }
 
