@@ -9,6 +9,7 @@
 //! ([`serve_batches`], [`fetch_batch`]); [`BatchFollower`] does that bookkeeping.
 
 use crate::LinkError;
+use crate::blocking::off_workers;
 use crate::reliable::lock;
 use protocol::keys::{self, BatchQuery};
 use protocol::{
@@ -20,13 +21,13 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
-use zenoh::Session;
 use zenoh::bytes::ZBytes;
 use zenoh::handlers::FifoChannel;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{ConsolidationMode, Query};
 use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
 
 /// Error-reply payload meaning "no such batch".
 const NOT_FOUND: &str = "not_found";
@@ -116,9 +117,14 @@ pub async fn serve_batches(
         .await?;
     let task = tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
-            if let Err(e) = answer(&query, store.as_ref()).await {
-                tracing::warn!(selector = %query.selector(), "batch query not answered: {e}");
-            }
+            // Each answer on its own task: a reply blocked towards a partitioned walker
+            // must not hold up the others.
+            let store = store.clone();
+            tokio::spawn(async move {
+                if let Err(e) = answer(&query, store.as_ref()).await {
+                    tracing::warn!(selector = %query.selector(), "batch query not answered: {e}");
+                }
+            });
         }
     });
     Ok(BatchServer { task })
@@ -141,14 +147,17 @@ async fn answer(query: &Query, store: &dyn BatchStore) -> Result<(), LinkError> 
             .map_err(|e| LinkError::Remote(e.to_string()))?,
         None => None,
     };
+    let query = query.clone();
     let Some(batch) = batch else {
-        query.reply_err(NOT_FOUND).await?;
-        return Ok(());
+        return off_workers(move || query.reply_err(NOT_FOUND).wait()).await;
     };
-    for frame in batch_frames(&batch)? {
-        query.reply(query.key_expr().clone(), frame).await?;
-    }
-    Ok(())
+    let frames = batch_frames(&batch)?;
+    off_workers(move || {
+        frames
+            .into_iter()
+            .try_for_each(|frame| query.reply(query.key_expr().clone(), frame).wait())
+    })
+    .await
 }
 
 /// Fetches batch `id`. `Ok(None)`: the server has no such batch.
@@ -161,8 +170,15 @@ pub async fn fetch_batch(
     id: BatchId,
     timeout: Duration,
 ) -> Result<Option<MapBatch>, LinkError> {
-    let batch = fetch(session, team, BatchQuery::Id(id), timeout).await?;
-    match batch {
+    let started = Instant::now();
+    let batch = fetch(session, team, BatchQuery::Id(id), timeout).await;
+    tracing::debug!(
+        id = id.0,
+        ok = batch.is_ok(),
+        elapsed_ms = started.elapsed().as_millis() as u64,
+        "batch fetched"
+    );
+    match batch? {
         Some(b) if b.batch != id => Err(LinkError::IncompleteReply),
         other => Ok(other),
     }
@@ -183,15 +199,19 @@ async fn fetch(
     query: BatchQuery,
     timeout: Duration,
 ) -> Result<Option<MapBatch>, LinkError> {
-    let replies = session
-        .get(keys::batch_query(team, query))
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::DataLow)
-        // All chunk replies share one key; any consolidation would keep only one.
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .with(FifoChannel::new(FETCH_REPLY_QUEUE))
-        .await?;
+    let (session, selector) = (session.clone(), keys::batch_query(team, query));
+    let replies = off_workers(move || {
+        session
+            .get(selector)
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::DataLow)
+            // All chunk replies share one key; any consolidation would keep only one.
+            .consolidation(ConsolidationMode::None)
+            .timeout(timeout)
+            .with(FifoChannel::new(FETCH_REPLY_QUEUE))
+            .wait()
+    })
+    .await?;
     let mut reassembler = Reassembler::<()>::new(ReassemblerLimits {
         max_in_flight: 1,
         ..ReassemblerLimits::default()
@@ -237,11 +257,16 @@ impl Default for BatchPublisherOptions {
     }
 }
 
-/// Publishes new batches and announces the latest id.
+/// Batches waiting for live publication; when a congested link holds more back, the
+/// newest are announced only and walkers fetch them.
+const LIVE_QUEUE: usize = 4;
+
+/// Publishes new batches and announces the latest id, on tasks of its own: a walker
+/// whose link is congested or cut slows only the live copy, never the caller.
 pub struct BatchPublisher {
-    batches: Publisher<'static>,
-    announce: Arc<Publisher<'static>>,
+    live: mpsc::Sender<MapBatch>,
     latest: Arc<Mutex<Option<BatchId>>>,
+    publish_task: JoinHandle<()>,
     announce_task: JoinHandle<()>,
 }
 
@@ -256,52 +281,92 @@ impl BatchPublisher {
             .congestion_control(CongestionControl::Block)
             .priority(Priority::DataLow)
             .await?;
-        let announce = Arc::new(
-            session
-                .declare_publisher(keys::server_stream(team, StreamKind::BatchAnnounce))
-                .congestion_control(CongestionControl::Drop)
-                .priority(Priority::Data)
-                .express(true)
-                .await?,
-        );
+        let announce = session
+            .declare_publisher(keys::server_stream(team, StreamKind::BatchAnnounce))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::Data)
+            .express(true)
+            .await?;
         let latest = Arc::new(Mutex::new(None));
+        let (live, queue) = mpsc::channel(LIVE_QUEUE);
+        let publish_task = tokio::spawn(publish_loop(Arc::new(batches), queue, latest.clone()));
         let announce_task = tokio::spawn(announce_loop(
-            announce.clone(),
+            announce,
             latest.clone(),
             options.announce_period,
         ));
         Ok(Self {
-            batches,
-            announce,
+            live,
             latest,
+            publish_task,
             announce_task,
         })
     }
 
-    /// Publishes `batch` (chunked, blocking under congestion), then announces it.
-    /// Store the batch (for [`serve_batches`]) before publishing it.
-    pub async fn publish(&self, batch: &MapBatch) -> Result<(), LinkError> {
-        for frame in batch_frames(batch)? {
-            self.batches.put(frame).await?;
+    /// Queues `batch` for live publication (chunked, blocking under congestion) and
+    /// returns at once. Store the batch (for [`serve_batches`]) before publishing it.
+    ///
+    /// Its id is announced once its chunks are out, so a walker does not fetch what is
+    /// still on its way; when the live queue is full it is announced now instead.
+    pub fn publish(&self, batch: MapBatch) {
+        let id = batch.batch;
+        if let Err(mpsc::error::TrySendError::Full(_)) = self.live.try_send(batch) {
+            tracing::debug!(
+                batch = id.0,
+                "live publication skipped behind a congested link; announced for fetching"
+            );
+            raise_latest(&self.latest, id);
         }
-        *lock(&self.latest) = Some(batch.batch);
-        self.announce
-            .put(encode(&BatchAnnounce {
-                latest: batch.batch,
-            })?)
-            .await?;
-        Ok(())
     }
 }
 
 impl Drop for BatchPublisher {
     fn drop(&mut self) {
+        self.publish_task.abort();
         self.announce_task.abort();
     }
 }
 
+fn raise_latest(latest: &Mutex<Option<BatchId>>, id: BatchId) {
+    let mut latest = lock(latest);
+    *latest = Some(latest.map_or(id, |l| l.max(id)));
+}
+
+async fn publish_loop(
+    batches: Arc<Publisher<'static>>,
+    mut queue: mpsc::Receiver<MapBatch>,
+    latest: Arc<Mutex<Option<BatchId>>>,
+) {
+    while let Some(batch) = queue.recv().await {
+        let result = match batch_frames(&batch) {
+            Ok(frames) => publish_frames(&batches, frames).await,
+            Err(e) => Err(e),
+        };
+        if let Err(e) = result {
+            tracing::warn!(
+                batch = batch.batch.0,
+                "live batch publication failed (walkers fetch it): {e}"
+            );
+        }
+        raise_latest(&latest, batch.batch);
+    }
+}
+
+async fn publish_frames(
+    batches: &Arc<Publisher<'static>>,
+    frames: Vec<ZBytes>,
+) -> Result<(), LinkError> {
+    let batches = batches.clone();
+    off_workers(move || {
+        frames
+            .into_iter()
+            .try_for_each(|frame| batches.put(frame).wait())
+    })
+    .await
+}
+
 async fn announce_loop(
-    announce: Arc<Publisher<'static>>,
+    announce: Publisher<'static>,
     latest: Arc<Mutex<Option<BatchId>>>,
     period: Duration,
 ) {
@@ -414,18 +479,25 @@ pub async fn subscribe_batches(
     })
 }
 
+/// Fetched batches a follower keeps for a catch-up that failed part way; beyond this the
+/// oldest are dropped (and fetched again if still needed).
+const MAX_KEPT_FETCHES: usize = 256;
+
 /// Walker-side bookkeeping: which batch was applied last, and which batches to apply
 /// next, fetching missed ones so they come in chain order.
 ///
 /// A batch is applied when its `base` is at or before the applied one (`None`: a full
 /// batch since the empty map). Otherwise the missing bases are fetched until the chain
 /// reaches what was applied. Re-applying the cells of an older base is harmless: a later
-/// batch carries the newer values.
+/// batch carries the newer values. What a failed catch-up fetched is kept, so a long
+/// chain over a poor link is fetched once, not from its start on every retry.
 pub struct BatchFollower {
     session: Session,
     team: TeamId,
     applied: Option<BatchId>,
     fetch_timeout: Duration,
+    kept: BTreeMap<BatchId, MapBatch>,
+    fetched: u32,
 }
 
 impl BatchFollower {
@@ -441,11 +513,18 @@ impl BatchFollower {
             team,
             applied,
             fetch_timeout,
+            kept: BTreeMap::new(),
+            fetched: 0,
         }
     }
 
     pub fn applied(&self) -> Option<BatchId> {
         self.applied
+    }
+
+    /// Batches fetched from the server so far (not heard live).
+    pub fn fetched(&self) -> u32 {
+        self.fetched
     }
 
     /// A live batch arrived: the batches to apply now, oldest first (empty if it is
@@ -474,14 +553,20 @@ impl BatchFollower {
         }
     }
 
-    fn is_applied(&self, id: BatchId) -> bool {
+    /// Whether batch `id` is at or before the one applied last.
+    pub fn is_applied(&self, id: BatchId) -> bool {
         self.applied.is_some_and(|applied| id <= applied)
     }
 
-    async fn fetch(&self, id: BatchId) -> Result<MapBatch, LinkError> {
-        fetch_batch(&self.session, &self.team, id, self.fetch_timeout)
+    async fn fetch(&mut self, id: BatchId) -> Result<MapBatch, LinkError> {
+        if let Some(batch) = self.kept.remove(&id) {
+            return Ok(batch);
+        }
+        let batch = fetch_batch(&self.session, &self.team, id, self.fetch_timeout)
             .await?
-            .ok_or(LinkError::MissingBatch(id))
+            .ok_or(LinkError::MissingBatch(id))?;
+        self.fetched += 1;
+        Ok(batch)
     }
 
     async fn catch_up(&mut self, newest: MapBatch) -> Result<Vec<MapBatch>, LinkError> {
@@ -492,14 +577,170 @@ impl BatchFollower {
             .and_then(|b| b.base)
             .filter(|&b| !self.is_applied(b))
         {
-            let older = self.fetch(base).await?;
-            chain.push(older);
+            match self.fetch(base).await {
+                Ok(older) => chain.push(older),
+                Err(e) => {
+                    self.keep(chain);
+                    return Err(e);
+                }
+            }
         }
         chain.reverse();
         if chain.len() > 1 {
-            tracing::info!(from = ?self.applied, to = ?chain.last().map(|b| b.batch), fetched = chain.len() - 1, "caught up on missed batches");
+            tracing::info!(from = ?self.applied, to = ?chain.last().map(|b| b.batch), chained = chain.len() - 1, "caught up on missed batches");
         }
         self.applied = chain.last().map(|b| b.batch);
+        if let Some(applied) = self.applied {
+            self.kept = self.kept.split_off(&BatchId(applied.0 + 1));
+        }
         Ok(chain)
+    }
+
+    fn keep(&mut self, chain: Vec<MapBatch>) {
+        self.kept.extend(chain.into_iter().map(|b| (b.batch, b)));
+        while self.kept.len() > MAX_KEPT_FETCHES {
+            self.kept.pop_first();
+        }
+    }
+}
+
+/// Tuning of [`follow_batches`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeedOptions {
+    /// How long one fetch may take before the catch-up is retried on the next event.
+    pub fetch_timeout: Duration,
+    /// How long an announced id may take to arrive live before it is fetched: the
+    /// express announce overtakes the batch's own chunks.
+    pub announce_grace: Duration,
+    /// Samples held between Zenoh and the follower.
+    pub queue: usize,
+}
+
+impl Default for FeedOptions {
+    fn default() -> Self {
+        Self {
+            fetch_timeout: Duration::from_secs(5),
+            announce_grace: Duration::from_millis(500),
+            queue: 4096,
+        }
+    }
+}
+
+/// Batches in chain order, live or fetched, from a task of their own: whoever consumes
+/// them never waits on the network. Dropping it stops the task.
+pub struct BatchFeed {
+    ready: mpsc::Receiver<MapBatch>,
+    fetched: Arc<std::sync::atomic::AtomicU32>,
+    task: JoinHandle<()>,
+}
+
+impl BatchFeed {
+    /// The next batch to apply; `None` once the feed has stopped.
+    pub async fn recv(&mut self) -> Option<MapBatch> {
+        self.ready.recv().await
+    }
+
+    /// The next batch to apply if one is ready.
+    pub fn try_recv(&mut self) -> Option<MapBatch> {
+        self.ready.try_recv().ok()
+    }
+
+    /// Batches fetched from the server so far (not heard live).
+    pub fn fetched(&self) -> u32 {
+        self.fetched.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl Drop for BatchFeed {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// Follows a team's batches from `applied` on (see [`BatchFollower`]).
+pub async fn follow_batches(
+    session: &Session,
+    team: &TeamId,
+    applied: Option<BatchId>,
+    options: FeedOptions,
+) -> Result<BatchFeed, LinkError> {
+    let events = subscribe_batches(session, team, options.queue).await?;
+    let follower = BatchFollower::new(
+        session.clone(),
+        team.clone(),
+        applied,
+        options.fetch_timeout,
+    );
+    let (ready_tx, ready) = mpsc::channel(options.queue.max(1));
+    let fetched = Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let task = tokio::spawn(feed_loop(
+        events,
+        follower,
+        ready_tx,
+        fetched.clone(),
+        options.announce_grace,
+    ));
+    Ok(BatchFeed {
+        ready,
+        fetched,
+        task,
+    })
+}
+
+/// What the feed does next.
+enum FeedStep {
+    Event(BatchEvent),
+    /// An announced id did not arrive live within the grace: fetch it.
+    FetchAnnounced(BatchId),
+}
+
+async fn feed_loop(
+    mut events: BatchSubscriber,
+    mut follower: BatchFollower,
+    ready: mpsc::Sender<MapBatch>,
+    fetched: Arc<std::sync::atomic::AtomicU32>,
+    grace: Duration,
+) {
+    // The newest announced id not yet applied, and when to stop waiting for it live (the
+    // first deadline stands, so steady announcements cannot postpone the fetch).
+    let mut awaited: Option<(BatchId, tokio::time::Instant)> = None;
+    loop {
+        let step = match awaited {
+            Some((id, due)) => tokio::select! {
+                event = events.recv() => event.map(FeedStep::Event),
+                () = tokio::time::sleep_until(due) => Some(FeedStep::FetchAnnounced(id)),
+            },
+            None => events.recv().await.map(FeedStep::Event),
+        };
+        let result = match step {
+            None => return,
+            Some(FeedStep::Event(BatchEvent::Announce(id))) => {
+                if !follower.is_applied(id) {
+                    let due =
+                        awaited.map_or_else(|| tokio::time::Instant::now() + grace, |(_, due)| due);
+                    awaited = Some((awaited.map_or(id, |(a, _)| a.max(id)), due));
+                }
+                continue;
+            }
+            Some(FeedStep::Event(BatchEvent::Batch(batch))) => follower.on_batch(batch).await,
+            Some(FeedStep::FetchAnnounced(id)) => {
+                awaited = None;
+                follower.on_announce(id).await
+            }
+        };
+        fetched.store(follower.fetched(), std::sync::atomic::Ordering::Relaxed);
+        if awaited.is_some_and(|(id, _)| follower.is_applied(id)) {
+            awaited = None;
+        }
+        match result {
+            Ok(batches) => {
+                for batch in batches {
+                    if ready.send(batch).await.is_err() {
+                        return;
+                    }
+                }
+            }
+            Err(e) => tracing::warn!("batch catch-up failed (retrying on the next announce): {e}"),
+        }
     }
 }

@@ -24,6 +24,8 @@ pub enum LinkError {
     Remote(String),
     #[error("{0} is needed to catch up but the server does not have it")]
     MissingBatch(BatchId),
+    #[error("a blocking zenoh call did not complete: {0}")]
+    Blocking(String),
     #[error("clock rate must be finite and > 0, got {0}")]
     BadClockRate(f64),
 }

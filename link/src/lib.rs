@@ -7,16 +7,19 @@
 //!   arrive (depth batches, terrain patches), with resends after loss, partition or a
 //!   late or restarted receiver.
 //! - [`batches`]: map batches: publishing, a queryable for "send me batch N again", and a
-//!   walker-side follower that catches up on missed batches in order.
+//!   walker-side feed that catches up on missed batches in order on a task of its own.
 //! - [`telemetry`]: small droppable pose messages.
 //!
 //! Zenoh facts this relies on: the default `Drop` congestion control silently loses
 //! large messages, so bulk data is published with `CongestionControl::Block` at
 //! `Priority::DataLow`, below small, frequent messages; zenoh never tells the
 //! application about a drop, so the reliable stream carries its own sequence numbers
-//! and acknowledgements. Key expressions are those of [`protocol::keys`].
+//! and acknowledgements. A `Block` put waits on the calling thread, so every one runs on
+//! tokio's blocking pool, never on an async worker. Key expressions are those of
+//! [`protocol::keys`].
 
 pub mod batches;
+mod blocking;
 pub mod cli;
 pub mod clock;
 mod error;
@@ -25,9 +28,9 @@ pub mod session;
 pub mod telemetry;
 
 pub use batches::{
-    BatchEvent, BatchFollower, BatchPublisher, BatchPublisherOptions, BatchServer, BatchStore,
-    BatchSubscriber, MemoryBatchStore, StoreError, fetch_batch, fetch_latest_batch, serve_batches,
-    subscribe_batches,
+    BatchEvent, BatchFeed, BatchFollower, BatchPublisher, BatchPublisherOptions, BatchServer,
+    BatchStore, BatchSubscriber, FeedOptions, MemoryBatchStore, StoreError, fetch_batch,
+    fetch_latest_batch, follow_batches, serve_batches, subscribe_batches,
 };
 pub use clock::Clock;
 pub use error::LinkError;

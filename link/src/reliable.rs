@@ -12,7 +12,7 @@
 //!   reliability is left at Zenoh's default (`Reliable`), which only selects the link.
 //! - **Selective acks.** For every message it accepts, the receiver publishes
 //!   [`Ack`]`{ robot, stream, seq }` on `<data key>/ack` (`Priority::Data`, express, so
-//!   acks do not queue behind bulk). For a duplicate it acknowledges again (on the
+//!   acks do not queue behind bulk; `Drop`, as a lost ack is repaired). For a duplicate it acknowledges again (on the
 //!   duplicate's chunk 0), which repairs a lost ack. An ack means "handed to the
 //!   application's channel".
 //! - **Resends.** The sender keeps every unacknowledged message (bounded by count and
@@ -29,6 +29,7 @@
 //!   reason) and dropped; the stream carries on.
 
 use crate::LinkError;
+use crate::blocking::off_workers;
 use protocol::{
     Ack, Chunk, ChunkOutcome, Reassembler, ReassemblerLimits, RobotId, Seq, Sequenced, StreamKind,
     TeamId, WireMessage, decode, encode, keys, split,
@@ -39,12 +40,12 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError, Weak};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{Notify, mpsc, watch};
 use tokio::task::JoinHandle;
-use zenoh::Session;
 use zenoh::bytes::ZBytes;
 use zenoh::matching::{MatchingListener, MatchingStatus};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
 
 /// Shortest wait of the resend loop, to bound its wake-up rate.
 const MIN_RESEND_TICK: Duration = Duration::from_millis(5);
@@ -213,13 +214,14 @@ impl SenderShared {
         }
     }
 
-    async fn publish(&self, frames: &[ZBytes]) -> Result<(), LinkError> {
+    async fn publish(self: &Arc<Self>, frames: &[ZBytes]) -> Result<(), LinkError> {
         for frame in frames {
             let start = lock(&self.pacer).reserve(frame.len(), Instant::now());
             if let Some(start) = start {
                 tokio::time::sleep_until(start.into()).await;
             }
-            self.publisher.put(frame.clone()).await?;
+            let (shared, frame) = (self.clone(), frame.clone());
+            off_workers(move || shared.publisher.put(frame).wait()).await?;
         }
         Ok(())
     }
@@ -739,7 +741,9 @@ impl<M: WireMessage + Sequenced> Intake<M> {
             Ok(bytes) => self
                 .session
                 .put(keys::ack(&self.selector.team, robot, stream), bytes)
-                .congestion_control(CongestionControl::Block)
+                // A lost ack is repaired by the resend; blocking here would let one
+                // partitioned robot hold up the acks of all the others.
+                .congestion_control(CongestionControl::Drop)
                 .priority(Priority::Data)
                 .express(true)
                 .await

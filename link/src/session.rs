@@ -7,6 +7,14 @@
 //! sessions connecting to it. A client that cannot reach the router at start keeps
 //! retrying in the background (every 0.25 s rising to 2 s), so start order does not
 //! matter, and it reconnects by itself after a partition.
+//!
+//! A WLAN dropout should not tear the session down: after a few seconds of silence TCP
+//! backs its retransmissions off, so the link stays quiet for up to twice the dropout
+//! after it ends. The lease ([`LEASE_MS`]) outlasts that, and a message that blocks on a
+//! full queue waits as long as the lease before zenoh gives up on the transport (its
+//! default, 5 s, closed the transport mid-dropout). Closing on one side only, then
+//! reconnecting before the other side has let go, can leave a transport that carries
+//! nothing (zenoh issue #1886); a lease that both sides run out together avoids that.
 
 use crate::LinkError;
 use serde::{Deserialize, Serialize};
@@ -15,6 +23,10 @@ use zenoh::{Config, Session};
 /// How long a connection attempt at open may take before the session opens anyway and
 /// keeps retrying in the background.
 const CONNECT_TIMEOUT_MS: u64 = 3_000;
+/// Silence after which a peer counts as gone (zenoh's default is 10 s).
+pub const LEASE_MS: u64 = 30_000;
+/// Keep-alives per lease: one every 5 s.
+const KEEP_ALIVES_PER_LEASE: u64 = 6;
 
 /// Zenoh node role.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -91,6 +103,15 @@ impl LinkConfig {
             ("connect/endpoints", to_json(&self.connect)?),
             ("connect/timeout_ms", CONNECT_TIMEOUT_MS.to_string()),
             ("connect/exit_on_failure", "false".to_owned()),
+            ("transport/link/tx/lease", LEASE_MS.to_string()),
+            (
+                "transport/link/tx/keep_alive",
+                KEEP_ALIVES_PER_LEASE.to_string(),
+            ),
+            (
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                (LEASE_MS * 1_000).to_string(),
+            ),
             (
                 "connect/retry",
                 "{ period_init_ms: 250, period_max_ms: 2000, period_increase_factor: 2.0 }"

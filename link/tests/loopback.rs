@@ -426,7 +426,7 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
         .unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
     store.insert(batch(6));
-    publisher.publish(&batch(6)).await.unwrap();
+    publisher.publish(batch(6));
     let mut applied = Vec::new();
     while follower.applied() != Some(BatchId(6)) {
         let event = tokio::time::timeout(timeout, events.recv())
@@ -466,6 +466,51 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
         Err(LinkError::MissingBatch(BatchId(20)))
     ));
     assert_eq!(fresh.applied(), Some(BatchId(8)));
+
+    // What the failed catch-up fetched is kept: filling the hole costs one fetch.
+    let before = fresh.fetched();
+    store.insert(MapBatch {
+        base: Some(BatchId(8)),
+        ..batch(20)
+    });
+    assert_eq!(
+        ids(&fresh.on_announce(BatchId(21)).await.unwrap()),
+        vec![20, 21]
+    );
+    assert_eq!(fresh.fetched() - before, 1);
+
+    // A feed started now hears only announcements of 21: it fetches the whole chain and
+    // hands it over in order, without its consumer ever waiting on a fetch.
+    let mut feed = follow_batches(
+        &team.walker,
+        &team_id(),
+        None,
+        FeedOptions {
+            fetch_timeout: timeout,
+            announce_grace: Duration::from_millis(100),
+            queue: 64,
+        },
+    )
+    .await
+    .unwrap();
+    store.insert(MapBatch {
+        base: Some(BatchId(21)),
+        ..batch(22)
+    });
+    publisher.publish(MapBatch {
+        base: Some(BatchId(21)),
+        ..batch(22)
+    });
+    let mut fed = Vec::new();
+    while fed.last() != Some(&22) {
+        let batch = tokio::time::timeout(timeout, feed.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        fed.push(batch.batch.0);
+    }
+    assert_eq!(fed, vec![1, 2, 3, 4, 5, 6, 7, 8, 20, 21, 22]);
+    assert!(feed.fetched() >= 10, "{}", feed.fetched());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

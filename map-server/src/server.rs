@@ -128,9 +128,9 @@ pub async fn run(
                 }
                 if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
                     store.append(batch.clone()).context("persisting a terrain batch")?;
-                    publisher.publish(&batch).await?;
                     team.summary.batches_published += 1;
                     info!(batch = batch.batch.0, cells = batch.cells.len(), landmarks = batch.landmarks.len(), complete = batch.complete, "map batch published");
+                    publisher.publish(batch);
                 }
             }
         }

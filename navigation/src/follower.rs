@@ -80,6 +80,9 @@ pub struct FollowerConfig {
     pub side_step_distance_m: f64,
     /// An intermediate node counts as reached within this distance (or once passed).
     pub node_tolerance_m: f64,
+    /// Within this distance of the goal the robot counts as arrived once it stops getting
+    /// closer (or is within a fifth of it): stopping at the circle's edge would add the
+    /// whole tolerance to the map's own error at the goal.
     pub goal_tolerance_m: f64,
 }
 
@@ -147,7 +150,16 @@ pub struct PathFollower {
     segment_start: Point2<f64>,
     cross_pid: Pid,
     yaw_pid: Pid,
+    /// Closest distance to the goal so far once within the goal tolerance, and the time
+    /// since it last shrank by [`CLOSER_M`].
+    closest_to_goal: Option<(f64, f64)>,
 }
+
+/// Change of the goal distance, m, that counts as getting closer or moving away (pose
+/// noise stays below it).
+const CLOSER_M: f64 = 0.002;
+/// Time without getting closer after which a robot within the tolerance has arrived.
+const SETTLE_S: f64 = 0.5;
 
 impl PathFollower {
     pub fn new(config: FollowerConfig) -> Self {
@@ -158,6 +170,7 @@ impl PathFollower {
             segment_start: Point2::origin(),
             cross_pid: Pid::default(),
             yaw_pid: Pid::default(),
+            closest_to_goal: None,
         }
     }
 
@@ -169,6 +182,29 @@ impl PathFollower {
         self.segment_start = odom_from_body.position();
         self.cross_pid = Pid::default();
         self.yaw_pid = Pid::default();
+        self.closest_to_goal = None;
+    }
+
+    /// Whether the robot, `distance_m` from the goal, has arrived: within the tolerance
+    /// and no longer getting closer, or within a fifth of it.
+    fn arrived(&mut self, distance_m: f64, dt_secs: f64) -> bool {
+        let tolerance = self.config.goal_tolerance_m;
+        if distance_m >= tolerance {
+            self.closest_to_goal = None;
+            return false;
+        }
+        let dt = if dt_secs.is_finite() {
+            dt_secs.max(0.0)
+        } else {
+            0.0
+        };
+        let (closest, since_closer_s) = match self.closest_to_goal {
+            Some((closest, _)) if distance_m < closest - CLOSER_M => (distance_m, 0.0),
+            Some((closest, since)) => (closest, since + dt),
+            None => (distance_m, 0.0),
+        };
+        self.closest_to_goal = Some((closest, since_closer_s));
+        distance_m < 0.2 * tolerance || distance_m > closest + CLOSER_M || since_closer_s > SETTLE_S
     }
 
     pub fn path(&self) -> &[Point2<f64>] {
@@ -199,9 +235,7 @@ impl PathFollower {
         }
         let robot = odom_from_body.position();
         self.advance(robot);
-        if self.target + 1 == self.path_odom.len()
-            && (goal - robot).norm() < self.config.goal_tolerance_m
-        {
+        if self.target + 1 == self.path_odom.len() && self.arrived((goal - robot).norm(), dt_secs) {
             self.cross_pid = Pid::default();
             self.yaw_pid = Pid::default();
             return self.stopped(FollowStatus::GoalReached, 0.0);
@@ -336,10 +370,41 @@ mod tests {
             yaw_rad: 0.3,
         };
         assert_eq!(f.update(pose, 0.02).status, FollowStatus::NoPath);
-        f.set_path(vec![Point2::new(1.01, 1.0)], pose);
+        f.set_path(vec![Point2::new(1.005, 1.0)], pose);
         let u = f.update(pose, 0.02);
         assert_eq!(u.status, FollowStatus::GoalReached);
         assert_eq!(u.command, VelocityCommand::default());
+    }
+
+    #[test]
+    fn inside_the_tolerance_it_closes_in_until_it_stops_getting_closer() {
+        let mut f = PathFollower::new(FollowerConfig::default());
+        let at = |x_m| Pose2 {
+            x_m,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        f.set_path(vec![Point2::new(1.0, 0.0)], at(0.96));
+        // 4 cm short, inside the 5 cm tolerance: it keeps walking on.
+        let u = f.update(at(0.96), 0.02);
+        assert_eq!(u.status, FollowStatus::Following);
+        assert!(u.command.vx_mps > 0.0);
+        assert_eq!(f.update(at(0.97), 0.02).status, FollowStatus::Following);
+        // Moving away again: arrived where it was closest.
+        assert_eq!(f.update(at(0.96), 0.02).status, FollowStatus::GoalReached);
+
+        // A robot that no longer moves arrives after the settling time.
+        f.set_path(vec![Point2::new(1.0, 0.0)], at(0.96));
+        let steps = (SETTLE_S / 0.02) as usize + 2;
+        let statuses: Vec<_> = (0..steps)
+            .map(|_| f.update(at(0.96), 0.02).status)
+            .collect();
+        assert!(
+            statuses[..steps - 3]
+                .iter()
+                .all(|s| *s == FollowStatus::Following)
+        );
+        assert_eq!(statuses.last(), Some(&FollowStatus::GoalReached));
     }
 
     #[test]

@@ -124,26 +124,50 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
 }
 
 /// Control: with map poses switched off after the first one, the EKF runs on IMU and legs
-/// alone and its drift must show, as a failed mission or a map-frame error past 0.3 m.
+/// alone, and its map-frame error must be several times what the same mission shows with
+/// localization on. (The absolute form, a failed mission or an error past 0.3 m,
+/// holds only on some runs: over the scaffold's 9 m the legged odometry drifts 1–3 %, and
+/// a run that reaches the goal quickly ends with about 0.1 m.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_localization_the_walker_drifts() {
-    let opts = MissionOptions {
-        scenario: "scaffold".into(),
-        seed: 1,
-        mode: Mode::Sequential,
-        poses: PoseSource::Estimated,
-        localization: false,
-        ..Default::default()
+    let run = |localization| {
+        let opts = MissionOptions {
+            scenario: "scaffold".into(),
+            seed: 1,
+            mode: Mode::Sequential,
+            poses: PoseSource::Estimated,
+            localization,
+            ..Default::default()
+        };
+        async move { run_in_process(&opts).await.expect("mission runs") }
     };
-    let report = run_in_process(&opts).await.expect("mission runs");
-    let est = report.estimation.as_ref().expect("the EKF ran");
+    let on = run(true).await;
+    let off = run(false).await;
+    let rmse = |r: &MissionReport| {
+        r.estimation
+            .as_ref()
+            .and_then(|e| e.position_rmse_m)
+            .expect("the EKF ran")
+    };
+    let max = |r: &MissionReport| {
+        r.estimation
+            .as_ref()
+            .expect("the EKF ran")
+            .max_position_error_m
+    };
     eprintln!(
-        "localization off: success {}, EKF RMSE {:?} m, max error {:.3} m",
-        report.success, est.position_rmse_m, est.max_position_error_m
+        "localization on: success {}, EKF RMSE {:.3} m, max {:.3} m; off: success {}, RMSE {:.3} m, max {:.3} m",
+        on.success,
+        rmse(&on),
+        max(&on),
+        off.success,
+        rmse(&off),
+        max(&off)
     );
+    assert!(on.success, "the mission with localization failed");
     assert!(
-        !report.success || est.max_position_error_m > 0.3,
-        "dead reckoning alone stayed within 0.3 m: {}",
-        serde_json::to_string_pretty(&report).unwrap_or_default()
+        rmse(&off) > 2.5 * rmse(&on) && max(&off) > 1.5 * max(&on),
+        "dead reckoning alone did as well as with map poses: {}",
+        serde_json::to_string_pretty(&off).unwrap_or_default()
     );
 }

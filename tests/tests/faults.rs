@@ -116,6 +116,8 @@ struct Outcome {
     server_summary: serde_json::Value,
     depth_accepted: usize,
     patches_accepted: usize,
+    /// Zenoh transports the programs tore down (logged by zenoh on either side).
+    transport_closes: usize,
 }
 
 impl Outcome {
@@ -180,6 +182,10 @@ fn finish(mission: &Mission, mut team: Team) -> Outcome {
         .expect("server stops");
     let server_summary = team.server.summary().expect("server summary");
     let (depth_accepted, patches_accepted) = accepted(&mission.db());
+    let transport_closes = [&team.server, &team.drone, &team.walker]
+        .iter()
+        .map(|p| p.log_count("Closing transport") + p.log_count("expired after"))
+        .sum();
     Outcome {
         walker,
         report,
@@ -188,6 +194,7 @@ fn finish(mission: &Mission, mut team: Team) -> Outcome {
         server_summary,
         depth_accepted,
         patches_accepted,
+        transport_closes,
     }
 }
 
@@ -210,7 +217,7 @@ fn print_figures(test: &str, outcome: &Outcome, extra: &str) {
     eprintln!(
         "FIGURES {test}: success {} sim {:.1} s wall {:.1} s path {:.2} m | drone: {} msgs {} bytes {} resends | \
          walker patches: {} msgs {} resends | batches received {} fetched {} | stopped stale {:.1} s | \
-         drone exit {} | accepted in the database: {} depth, {} patches | server: {} | {extra}",
+         drone exit {} | accepted in the database: {} depth, {} patches | transports closed {} | server: {} | {extra}",
         outcome.report.success,
         outcome.report.sim_time_s,
         outcome.report.wall_time_s,
@@ -226,6 +233,7 @@ fn print_figures(test: &str, outcome: &Outcome, extra: &str) {
         outcome.drone,
         outcome.depth_accepted,
         outcome.patches_accepted,
+        outcome.transport_closes,
         short_server_summary(&outcome.server_summary),
     );
 }
@@ -303,6 +311,12 @@ fn walker_partitioned_mid_mission() {
     );
     assert!(dropped.packets > 0, "the partition dropped nothing");
     outcome.assert_whole();
+    // Shorter than the lease, the dropout is ridden out on the open session: a transport
+    // closed on one side and reopened from the other can carry nothing (zenoh #1886).
+    assert_eq!(
+        outcome.transport_closes, 0,
+        "the partition closed a transport"
+    );
 }
 
 #[test]

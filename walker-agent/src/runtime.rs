@@ -1,16 +1,21 @@
 //! The walker-agent's loop: step the onboard [`Walker`] on the clock, feed it server
-//! batches (catching up on missed ones), stream its laser cells back as patches and
+//! batches (caught up on by a [`link::BatchFeed`]), stream its laser cells back as patches and
 //! publish its pose as droppable telemetry.
+//!
+//! The loop never waits on the network: fetches run on the feed's task and patches are
+//! sent from a task of their own ([`PatchUplink`]); while a patch is still on its way the
+//! next one is not cut, so the laser cells accumulate and go out together.
 
 use std::time::{Duration, Instant};
 
 use link::{
-    BatchFollower, Clock, ReliableSender, SenderOptions, StreamKeys, TelemetryPublisher,
-    subscribe_batches,
+    Clock, FeedOptions, ReliableSender, SenderOptions, StreamKeys, StreamStats, TelemetryPublisher,
+    follow_batches,
 };
 use protocol::{RobotId, StreamKind, TeamId, TerrainPatch, WalkerTelemetry};
-use tokio::sync::watch;
-use tracing::{info, warn};
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use tracing::{error, info, warn};
 use zenoh::Session;
 
 use crate::config::WalkerConfig;
@@ -46,20 +51,25 @@ pub async fn run(
 ) -> anyhow::Result<WalkerRun> {
     let started = Instant::now();
     let mut walker = Walker::new(config.walker.clone(), scenario)?;
-    let mut batches = subscribe_batches(&session, &config.team, 4096).await?;
-    let mut follower = BatchFollower::new(
-        session.clone(),
-        config.team.clone(),
+    let mut feed = follow_batches(
+        &session,
+        &config.team,
         None,
-        config.fetch_timeout,
-    );
+        FeedOptions {
+            fetch_timeout: config.fetch_timeout,
+            ..FeedOptions::default()
+        },
+    )
+    .await?;
     let keys = StreamKeys {
         team: config.team.clone(),
         robot: config.robot.clone(),
         stream: StreamKind::TerrainPatch,
     };
-    let patches =
-        ReliableSender::<TerrainPatch>::new(&session, keys, SenderOptions::default()).await?;
+    let patches = PatchUplink::spawn(
+        ReliableSender::<TerrainPatch>::new(&session, keys, SenderOptions::default()).await?,
+        Duration::from_secs(5),
+    );
     let telemetry = TelemetryPublisher::<WalkerTelemetry>::new(
         &session,
         protocol::keys::robot_stream(&config.team, &config.robot, StreamKind::Telemetry),
@@ -67,7 +77,6 @@ pub async fn run(
     .await?;
     walker.start_clock_at(clock.now_secs());
     let (mut next_patch_s, mut next_telemetry_s, mut next_progress_s) = (0.0, 0.0, 0.0);
-    let mut batches_fetched = 0u32;
     info!(
         robot = config.robot.as_str(),
         mode = config.walker.mode.as_str(),
@@ -82,10 +91,10 @@ pub async fn run(
             walker.step();
         }
         let now = walker.now_s();
-        if now >= next_patch_s {
+        if now >= next_patch_s && patches.has_room() {
             next_patch_s = now + config.walker.patch_period_s;
             if let Some(patch) = walker.laser_patch(&config.robot) {
-                patches.send(patch).await?;
+                patches.send(patch).await;
             }
         }
         if now >= next_telemetry_s {
@@ -106,29 +115,62 @@ pub async fn run(
         tokio::select! {
             biased;
             _ = shutdown.changed() => break,
-            Some(event) = batches.recv() => {
-                let live = u32::from(matches!(event, link::BatchEvent::Batch(_)));
-                match follower.on_event(event).await {
-                    Ok(ready) => {
-                        batches_fetched += (ready.len() as u32).saturating_sub(live);
-                        for batch in &ready {
-                            walker.on_map_batch(batch);
-                        }
-                    }
-                    Err(e) => warn!("terrain batch catch-up failed (retrying on the next announce): {e}"),
-                }
-            }
+            Some(batch) = feed.recv() => walker.on_map_batch(&batch),
             _ = tokio::time::sleep(pause) => {}
         }
     }
     if let Some(patch) = walker.laser_patch(&config.robot) {
-        patches.send(patch).await?;
+        patches.send(patch).await;
     }
-    patches.flush(Duration::from_secs(5)).await;
     Ok(WalkerRun {
         wall_time_s: started.elapsed().as_secs_f64(),
-        patches: patches.stats(),
-        batches_fetched,
+        patches: patches.finish().await,
+        batches_fetched: feed.fetched(),
         walker,
     })
+}
+
+/// Sends laser patches from a task of its own, so the loop never waits on the link.
+struct PatchUplink {
+    queue: mpsc::Sender<TerrainPatch>,
+    task: JoinHandle<StreamStats>,
+}
+
+impl PatchUplink {
+    /// `flush_timeout`: how long the last patches may wait for acknowledgements.
+    fn spawn(sender: ReliableSender<TerrainPatch>, flush_timeout: Duration) -> Self {
+        // One patch in hand: the next is cut only once this one is with the sender.
+        let (queue, mut patches) = mpsc::channel::<TerrainPatch>(1);
+        let task = tokio::spawn(async move {
+            while let Some(patch) = patches.recv().await {
+                if let Err(e) = sender.send(patch).await {
+                    error!("laser patch not sent: {e}");
+                }
+            }
+            sender.flush(flush_timeout).await;
+            sender.stats()
+        });
+        Self { queue, task }
+    }
+
+    fn has_room(&self) -> bool {
+        self.queue.capacity() > 0
+    }
+
+    /// Hands `patch` over, waiting only if the previous one is still queued.
+    async fn send(&self, patch: TerrainPatch) {
+        if self.queue.send(patch).await.is_err() {
+            error!("laser patch uplink stopped: patch dropped");
+        }
+    }
+
+    /// Sends what is queued, waits for acknowledgements, and returns what the stream
+    /// carried.
+    async fn finish(self) -> StreamStats {
+        drop(self.queue);
+        self.task.await.unwrap_or_else(|e| {
+            error!("laser patch uplink failed: {e}");
+            StreamStats::default()
+        })
+    }
 }
