@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
-use tokio::task::JoinHandle;
+use tokio_util::task::AbortOnDropHandle;
 use zenoh::bytes::ZBytes;
 use zenoh::handlers::FifoChannel;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -95,13 +95,7 @@ fn batch_frames(batch: &MapBatch) -> Result<Vec<ZBytes>, LinkError> {
 
 /// The running batch queryable; dropping it stops answering.
 pub struct BatchServer {
-    task: JoinHandle<()>,
-}
-
-impl Drop for BatchServer {
-    fn drop(&mut self) {
-        self.task.abort();
-    }
+    _task: AbortOnDropHandle<()>,
 }
 
 /// Answers `tandem/<team>/server/batches/<id>` and `.../latest` from `store`: the batch
@@ -127,7 +121,9 @@ pub async fn serve_batches(
             });
         }
     });
-    Ok(BatchServer { task })
+    Ok(BatchServer {
+        _task: AbortOnDropHandle::new(task),
+    })
 }
 
 async fn answer(query: &Query, store: &dyn BatchStore) -> Result<(), LinkError> {
@@ -266,8 +262,8 @@ const LIVE_QUEUE: usize = 4;
 pub struct BatchPublisher {
     live: mpsc::Sender<MapBatch>,
     latest: Arc<Mutex<Option<BatchId>>>,
-    publish_task: JoinHandle<()>,
-    announce_task: JoinHandle<()>,
+    _publish_task: AbortOnDropHandle<()>,
+    _announce_task: AbortOnDropHandle<()>,
 }
 
 impl BatchPublisher {
@@ -289,17 +285,21 @@ impl BatchPublisher {
             .await?;
         let latest = Arc::new(Mutex::new(None));
         let (live, queue) = mpsc::channel(LIVE_QUEUE);
-        let publish_task = tokio::spawn(publish_loop(Arc::new(batches), queue, latest.clone()));
-        let announce_task = tokio::spawn(announce_loop(
+        let publish_task = AbortOnDropHandle::new(tokio::spawn(publish_loop(
+            Arc::new(batches),
+            queue,
+            latest.clone(),
+        )));
+        let announce_task = AbortOnDropHandle::new(tokio::spawn(announce_loop(
             announce,
             latest.clone(),
             options.announce_period,
-        ));
+        )));
         Ok(Self {
             live,
             latest,
-            publish_task,
-            announce_task,
+            _publish_task: publish_task,
+            _announce_task: announce_task,
         })
     }
 
@@ -317,13 +317,6 @@ impl BatchPublisher {
             );
             raise_latest(&self.latest, id);
         }
-    }
-}
-
-impl Drop for BatchPublisher {
-    fn drop(&mut self) {
-        self.publish_task.abort();
-        self.announce_task.abort();
     }
 }
 
@@ -397,7 +390,7 @@ pub enum BatchEvent {
 /// dropped).
 pub struct BatchSubscriber {
     events: mpsc::Receiver<BatchEvent>,
-    intake_task: JoinHandle<()>,
+    _intake_task: AbortOnDropHandle<()>,
     _batches: Subscriber<()>,
     _announces: Subscriber<()>,
 }
@@ -405,12 +398,6 @@ pub struct BatchSubscriber {
 impl BatchSubscriber {
     pub async fn recv(&mut self) -> Option<BatchEvent> {
         self.events.recv().await
-    }
-}
-
-impl Drop for BatchSubscriber {
-    fn drop(&mut self) {
-        self.intake_task.abort();
     }
 }
 
@@ -447,7 +434,7 @@ pub async fn subscribe_batches(
             }
         })
         .await?;
-    let intake_task = tokio::spawn(async move {
+    let intake_task = AbortOnDropHandle::new(tokio::spawn(async move {
         let mut reassembler = Reassembler::<()>::new(ReassemblerLimits::default());
         while let Some(bytes) = raw_rx.recv().await {
             let outcome = decode::<Chunk>(&bytes)
@@ -470,10 +457,10 @@ pub async fn subscribe_batches(
                 Err(e) => tracing::warn!("invalid terrain batch dropped: {e}"),
             }
         }
-    });
+    }));
     Ok(BatchSubscriber {
         events,
-        intake_task,
+        _intake_task: intake_task,
         _batches: batches,
         _announces: announces,
     })
@@ -631,7 +618,7 @@ impl Default for FeedOptions {
 pub struct BatchFeed {
     ready: mpsc::Receiver<MapBatch>,
     fetched: Arc<std::sync::atomic::AtomicU32>,
-    task: JoinHandle<()>,
+    _task: AbortOnDropHandle<()>,
 }
 
 impl BatchFeed {
@@ -640,20 +627,9 @@ impl BatchFeed {
         self.ready.recv().await
     }
 
-    /// The next batch to apply if one is ready.
-    pub fn try_recv(&mut self) -> Option<MapBatch> {
-        self.ready.try_recv().ok()
-    }
-
     /// Batches fetched from the server so far (not heard live).
     pub fn fetched(&self) -> u32 {
         self.fetched.load(std::sync::atomic::Ordering::Relaxed)
-    }
-}
-
-impl Drop for BatchFeed {
-    fn drop(&mut self) {
-        self.task.abort();
     }
 }
 
@@ -673,17 +649,17 @@ pub async fn follow_batches(
     );
     let (ready_tx, ready) = mpsc::channel(options.queue.max(1));
     let fetched = Arc::new(std::sync::atomic::AtomicU32::new(0));
-    let task = tokio::spawn(feed_loop(
+    let task = AbortOnDropHandle::new(tokio::spawn(feed_loop(
         events,
         follower,
         ready_tx,
         fetched.clone(),
         options.announce_grace,
-    ));
+    )));
     Ok(BatchFeed {
         ready,
         fetched,
-        task,
+        _task: task,
     })
 }
 

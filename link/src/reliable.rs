@@ -39,7 +39,7 @@ use std::marker::PhantomData;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, Weak};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{Notify, mpsc, watch};
-use tokio::task::JoinHandle;
+use tokio_util::task::AbortOnDropHandle;
 use zenoh::bytes::ZBytes;
 use zenoh::matching::{MatchingListener, MatchingStatus};
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -296,7 +296,7 @@ impl SenderShared {
 /// Sends messages of one robot's stream reliably; see the [module docs](self).
 pub struct ReliableSender<M> {
     shared: Arc<SenderShared>,
-    resend_task: JoinHandle<()>,
+    _resend_task: AbortOnDropHandle<()>,
     _acks: Subscriber<()>,
     _matching: MatchingListener<()>,
     _message: PhantomData<fn(M)>,
@@ -363,10 +363,10 @@ impl<M: WireMessage + Sequenced> ReliableSender<M> {
                 }
             })
             .await?;
-        let resend_task = tokio::spawn(shared.clone().resend_loop());
+        let resend_task = AbortOnDropHandle::new(tokio::spawn(shared.clone().resend_loop()));
         Ok(Self {
             shared,
-            resend_task,
+            _resend_task: resend_task,
             _acks: acks,
             _matching: matching,
             _message: PhantomData,
@@ -430,12 +430,6 @@ impl<M: WireMessage + Sequenced> ReliableSender<M> {
 
     pub fn keys(&self) -> &StreamKeys {
         &self.shared.keys
-    }
-}
-
-impl<M> Drop for ReliableSender<M> {
-    fn drop(&mut self) {
-        self.resend_task.abort();
     }
 }
 
@@ -518,7 +512,7 @@ pub struct Received<M> {
 pub struct ReliableReceiver<M> {
     delivered: mpsc::Receiver<Received<M>>,
     stats: Arc<Mutex<ReceiverStats>>,
-    intake_task: JoinHandle<()>,
+    _intake_task: AbortOnDropHandle<()>,
     _subscriber: Subscriber<()>,
 }
 
@@ -565,11 +559,11 @@ impl<M: WireMessage + Sequenced + Send + 'static> ReliableReceiver<M> {
             selector,
             _message: PhantomData,
         };
-        let intake_task = tokio::spawn(intake.run(raw_rx));
+        let intake_task = AbortOnDropHandle::new(tokio::spawn(intake.run(raw_rx)));
         Ok(Self {
             delivered,
             stats,
-            intake_task,
+            _intake_task: intake_task,
             _subscriber: subscriber,
         })
     }
@@ -587,12 +581,6 @@ impl<M: WireMessage + Sequenced + Send + 'static> ReliableReceiver<M> {
 
     pub fn stats(&self) -> ReceiverStats {
         *lock(&self.stats)
-    }
-}
-
-impl<M> Drop for ReliableReceiver<M> {
-    fn drop(&mut self) {
-        self.intake_task.abort();
     }
 }
 
