@@ -34,8 +34,6 @@ type ColStrip = SMatrix<f64, ERROR_DIM, 3>;
 
 /// Variance given to a foothold whose foot is in swing: it is decoupled and unused.
 const SWING_VARIANCE: f64 = 1.0;
-/// Kinematics updates between two symmetrisations of the covariance.
-const SYMMETRIZE_EVERY: u64 = 64;
 /// Longest IMU gap integrated as one step; longer gaps are an input fault.
 const MAX_IMU_GAP_S: f64 = 0.5;
 /// The error's rotation centre follows the IMU once it is this far away, m.
@@ -159,7 +157,6 @@ pub struct LeggedEkf {
     held_imu: Option<ImuSample>,
     in_stance: [bool; FOOT_COUNT],
     dense_reference: bool,
-    updates: u64,
     /// Absolute-yaw variance taken out of `cov` by the gauge fixes, rad².
     gauge_yaw_variance: f64,
     /// The point the rotation error turns about (odometry frame), kept near the IMU.
@@ -204,7 +201,6 @@ impl LeggedEkf {
             held_imu: None,
             in_stance: [false; FOOT_COUNT],
             dense_reference: false,
-            updates: 0,
             gauge_yaw_variance: 0.0,
         }
     }
@@ -596,6 +592,8 @@ impl LeggedEkf {
     }
 
     /// Joint update of all feet as sequential 3-D updates on one accumulated correction.
+    /// Between the feet only the lower triangle of `P` is kept (half the downdate's
+    /// work); it is mirrored once at the end, so `P` leaves exactly symmetric.
     fn fuse_feet(&mut self, pending: &[Option<(Vector3<f64>, Matrix3<f64>)>; FOOT_COUNT]) {
         let mut dx = ErrorVec::zeros();
         let mut any = false;
@@ -609,8 +607,7 @@ impl LeggedEkf {
                 let pg = self.cov * h.transpose();
                 (pg, h * pg + noise)
             } else {
-                let pg: SMatrix<f64, ERROR_DIM, 3> =
-                    self.cov.fixed_columns::<3>(f) - self.cov.fixed_columns::<3>(IP);
+                let pg = lower_columns(&self.cov, f) - lower_columns(&self.cov, IP);
                 let s = pg.fixed_rows::<3>(f) - pg.fixed_rows::<3>(IP) + noise;
                 (pg, s)
             };
@@ -618,21 +615,21 @@ impl LeggedEkf {
                 continue;
             };
             let innovation = residual - (dx.fixed_rows::<3>(f) - dx.fixed_rows::<3>(IP));
-            // S = L Lᵀ, W = PGᵀ L⁻ᵀ: K = W L⁻¹ and P −= W Wᵀ, exactly symmetric.
+            // S = L Lᵀ, W = PGᵀ L⁻ᵀ: K = W L⁻¹ and P −= W Wᵀ.
             let w = pg * l_inv.transpose();
             dx += w * (l_inv * innovation);
             if self.dense_reference {
                 self.dense_foot_update(i, &(w * l_inv).transpose());
             } else {
-                rank3_downdate(&mut self.cov, &w, &w);
+                lower_downdate(&mut self.cov, &w);
             }
             any = true;
         }
         if any {
-            // Only the propagation's rounding breaks symmetry; it drifts slowly.
-            self.updates += 1;
-            if self.dense_reference || self.updates.is_multiple_of(SYMMETRIZE_EVERY) {
+            if self.dense_reference {
                 symmetrize(&mut self.cov);
+            } else {
+                mirror_lower(&mut self.cov);
             }
             self.inject(&dx);
         }
@@ -760,25 +757,44 @@ impl Transition {
 /// are rewritten in an order where every source column is still unmodified (p reads v,
 /// θ; v reads θ; θ and feet read b_g, which never change).
 fn apply_transition(m: &mut Cov, t: &Transition) {
-    let cols = |m: &Cov, i: usize| -> ColStrip { m.fixed_columns::<3>(i).into_owned() };
-    let (v, th, ba, bg) = (cols(m, IV), cols(m, ITH), cols(m, IBA), cols(m, IBG));
-    let dp =
-        v * t.p_v + th * t.p_th.transpose() + ba * t.p_ba.transpose() + bg * t.p_bg.transpose();
-    let dv = th * t.v_th.transpose() + ba * t.v_ba.transpose() + bg * t.v_bg.transpose();
-    let dth = bg * t.th_bg.transpose();
-    let mut add = |i: usize, d: &ColStrip| {
-        let mut view = m.fixed_columns_mut::<3>(i);
-        view += d;
-    };
-    add(IP, &dp);
-    add(IV, &dv);
-    add(ITH, &dth);
+    // Each block reads only columns written after it, so all of it works in place.
+    add_columns_times(m, IP, IV, &(Matrix3::identity() * t.p_v));
+    add_columns_times(m, IP, ITH, &t.p_th);
+    add_columns_times(m, IP, IBA, &t.p_ba);
+    add_columns_times(m, IP, IBG, &t.p_bg);
+    add_columns_times(m, IV, ITH, &t.v_th);
+    add_columns_times(m, IV, IBA, &t.v_ba);
+    add_columns_times(m, IV, IBG, &t.v_bg);
+    add_columns_times(m, ITH, IBG, &t.th_bg);
     for (i, fb) in t.f_bg.iter().enumerate() {
         if let Some(fb) = fb {
-            add(IF + 3 * i, &(bg * fb.transpose()));
+            add_columns_times(m, IF + 3 * i, IBG, fb);
         }
     }
 }
+
+/// `m[:, dst..dst + 3] += m[:, src..src + 3] tᵀ` (disjoint column blocks) as contiguous
+/// axpys, which the compiler vectorises and the generic small-matrix product does not.
+fn add_columns_times(m: &mut Cov, dst: usize, src: usize, t: &Matrix3<f64>) {
+    const N: usize = ERROR_DIM;
+    let data = m.as_mut_slice();
+    let (d, s) = if dst < src {
+        let (low, high) = data.split_at_mut(src * N);
+        (&mut low[dst * N..(dst + 3) * N], &high[..3 * N])
+    } else {
+        let (low, high) = data.split_at_mut(dst * N);
+        (&mut high[..3 * N], &low[src * N..(src + 3) * N])
+    };
+    let (s0, rest) = s.split_at(N);
+    let (s1, s2) = rest.split_at(N);
+    for (c, col) in d.chunks_exact_mut(N).enumerate() {
+        let (a0, a1, a2) = (t[(c, 0)], t[(c, 1)], t[(c, 2)]);
+        for (((x, y0), y1), y2) in col.iter_mut().zip(s0).zip(s1).zip(s2) {
+            *x += y0 * a0 + y1 * a1 + y2 * a2;
+        }
+    }
+}
+
 /// Jacobian of the rotated foot residual `R̂ y − (f̂ − p̂)` with respect to the error state.
 fn foot_jacobian(i: usize) -> SMatrix<f64, 3, ERROR_DIM> {
     let mut h = SMatrix::<f64, 3, ERROR_DIM>::zeros();
@@ -789,16 +805,46 @@ fn foot_jacobian(i: usize) -> SMatrix<f64, 3, ERROR_DIM> {
     h
 }
 
-/// `m −= a bᵀ` column by column: contiguous axpys the compiler vectorises, where the
-/// generic small-matrix product does not.
-fn rank3_downdate(m: &mut Cov, a: &ColStrip, b: &ColStrip) {
-    let a = a.as_slice();
-    let (a0, rest) = a.split_at(ERROR_DIM);
-    let (a1, a2) = rest.split_at(ERROR_DIM);
+/// Columns `c..c + 3` of the symmetric `m` read from its lower triangle only: above
+/// the diagonal from row `j`, on and below it from column `j` itself.
+fn lower_columns(m: &Cov, c: usize) -> ColStrip {
+    let mut out = ColStrip::zeros();
+    for k in 0..3 {
+        let j = c + k;
+        for i in 0..j {
+            out[(i, k)] = m[(j, i)];
+        }
+        let below = ERROR_DIM - j;
+        out.view_mut((j, k), (below, 1))
+            .copy_from(&m.view((j, j), (below, 1)));
+    }
+    out
+}
+
+/// `m −= w wᵀ` on and below the diagonal, column by column: contiguous axpys the
+/// compiler vectorises, where the generic small-matrix product does not.
+fn lower_downdate(m: &mut Cov, w: &ColStrip) {
+    let w = w.as_slice();
+    let (w0, rest) = w.split_at(ERROR_DIM);
+    let (w1, w2) = rest.split_at(ERROR_DIM);
     for (j, col) in m.as_mut_slice().chunks_exact_mut(ERROR_DIM).enumerate() {
-        let (b0, b1, b2) = (b[(j, 0)], b[(j, 1)], b[(j, 2)]);
-        for (((c, x0), x1), x2) in col.iter_mut().zip(a0).zip(a1).zip(a2) {
+        let (b0, b1, b2) = (w0[j], w1[j], w2[j]);
+        let below = col[j..]
+            .iter_mut()
+            .zip(&w0[j..])
+            .zip(&w1[j..])
+            .zip(&w2[j..]);
+        for (((c, x0), x1), x2) in below {
             *c -= x0 * b0 + x1 * b1 + x2 * b2;
+        }
+    }
+}
+
+/// Copies the lower triangle onto the upper one.
+fn mirror_lower(m: &mut Cov) {
+    for j in 0..ERROR_DIM {
+        for i in 0..j {
+            m[(i, j)] = m[(j, i)];
         }
     }
 }

@@ -26,10 +26,7 @@ impl Default for BackendConfig {
     fn default() -> Self {
         Self {
             keyframes_per_round: 20,
-            prune: Some(PruneConfig {
-                min_per_keyframe: 120,
-                ..PruneConfig::default()
-            }),
+            prune: Some(PruneConfig::default()),
             optimize: OptimizeConfig::default(),
         }
     }

@@ -10,7 +10,7 @@ use vision::{Camera, Descriptor};
 
 use crate::keyframe::{Keyframe, RobotId};
 use crate::merge::{self, MergeConfig, MergeLandmark, MergeRefusal, Merged};
-use crate::prune::{self, Candidate, PruneConfig};
+use crate::prune::{self, Candidate, PruneConfig, ViewCell};
 use crate::trajectory::Trajectory;
 use crate::triangulate::{self, TriangulateConfig, Triangulated, View};
 
@@ -207,27 +207,36 @@ impl LandmarkMap {
     pub fn pruned_landmarks(&self, config: &PruneConfig) -> Vec<&Landmark> {
         let in_map: Vec<&Landmark> = self.landmarks().collect();
         let mut keyframe_index: HashMap<(u32, u64), usize> = HashMap::new();
+        let mut view_index: HashMap<ViewCell, usize> = HashMap::new();
         let candidates: Vec<Candidate> = in_map
             .iter()
             .map(|l| {
-                let mut kfs: Vec<usize> = l
+                let mut keyframes: Vec<usize> = l
                     .observations
                     .iter()
-                    .map(|o| {
-                        let n = keyframe_index.len();
-                        *keyframe_index.entry((o.trajectory, o.seq)).or_insert(n)
+                    .map(|o| dense_index(&mut keyframe_index, (o.trajectory, o.seq)))
+                    .collect();
+                keyframes.sort_unstable();
+                keyframes.dedup();
+                let directions = self.viewing_directions(l);
+                let mut views: Vec<usize> = directions
+                    .iter()
+                    .map(|d| {
+                        let cell = ViewCell::of(&l.position.coords, d, config);
+                        dense_index(&mut view_index, cell)
                     })
                     .collect();
-                kfs.sort_unstable();
-                kfs.dedup();
-                let spread = self.viewpoint_spread(l);
+                views.sort_unstable();
+                views.dedup();
+                let spread = viewpoint_spread(&directions);
                 Candidate {
-                    score: prune::score(kfs.len(), spread, &l.covariance, config),
-                    keyframes: kfs,
+                    score: prune::score(keyframes.len(), spread, &l.covariance, config),
+                    keyframes,
+                    views,
                 }
             })
             .collect();
-        prune::select(&candidates, keyframe_index.len(), config)
+        prune::select(&candidates, keyframe_index.len(), view_index.len(), config)
             .into_iter()
             .map(|i| in_map[i])
             .collect()
@@ -613,10 +622,9 @@ impl LandmarkMap {
         }
     }
 
-    /// Largest angle between the directions the landmark was seen from (radians).
-    fn viewpoint_spread(&self, l: &Landmark) -> f64 {
-        let dirs: Vec<Vector3<f64>> = l
-            .observations
+    /// Unit directions from the landmark to the cameras that observed it.
+    fn viewing_directions(&self, l: &Landmark) -> Vec<Vector3<f64>> {
+        l.observations
             .iter()
             .filter_map(|o| {
                 let pose = self
@@ -625,19 +633,30 @@ impl LandmarkMap {
                     .frame_from_camera(o.seq)?;
                 (pose.translation.vector - l.position.coords).try_normalize(1e-9)
             })
-            .collect();
-        let Some(mean) = dirs.iter().sum::<Vector3<f64>>().try_normalize(1e-9) else {
-            return 0.0;
-        };
-        let far = dirs
-            .iter()
-            .min_by(|a, b| a.dot(&mean).total_cmp(&b.dot(&mean)));
-        far.map_or(0.0, |f| {
-            dirs.iter()
-                .map(|d| f.dot(d).clamp(-1.0, 1.0).acos())
-                .fold(0.0, f64::max)
-        })
+            .collect()
     }
+}
+
+/// The index of `key` among those seen so far, a new one when it is new.
+fn dense_index<K: std::hash::Hash + Eq>(index: &mut HashMap<K, usize>, key: K) -> usize {
+    let n = index.len();
+    *index.entry(key).or_insert(n)
+}
+
+/// Largest angle between the directions a landmark was seen from (radians), measured
+/// from the one farthest from their mean.
+fn viewpoint_spread(dirs: &[Vector3<f64>]) -> f64 {
+    let Some(mean) = dirs.iter().sum::<Vector3<f64>>().try_normalize(1e-9) else {
+        return 0.0;
+    };
+    let far = dirs
+        .iter()
+        .min_by(|a, b| a.dot(&mean).total_cmp(&b.dot(&mean)));
+    far.map_or(0.0, |f| {
+        dirs.iter()
+            .map(|d| f.dot(d).clamp(-1.0, 1.0).acos())
+            .fold(0.0, f64::max)
+    })
 }
 
 fn merge_landmark(l: &Landmark) -> MergeLandmark {

@@ -1,16 +1,35 @@
 //! The map-server's landmark back end on the drone's own flight, in process and without
 //! the network: every keyframe the drone agent would send goes through the same rounds
 //! of triangulation and bundle adjustment, and the optimized keyframes are graded
-//! against the drone's true poses. This isolates map quality from the mission.
+//! against the drone's true poses. This isolates map quality from the mission; the
+//! walker's estimator then localizes in the served map from several start poses.
+
+use std::collections::BTreeMap;
 
 use drone_agent::drone::{Drone, DroneConfig};
 use link::cli::PoseSource;
 use map_server::landmarks::{BackendConfig, TeamLandmarks};
-use protocol::RobotId;
+use nalgebra::Vector3;
+use protocol::{LandmarkWire, RobotId};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use walker_agent::WalkerConfig;
+use walker_agent::body::SimulatedWalker;
+use walker_agent::estimator::{EstimatorConfig, OnboardEstimator};
 use walker_agent::report::MappingReport;
 
-/// Flies the scaffold plan on drifting odometry and runs the back end over its keyframes.
-pub fn map_the_flight(scenario: &str, seed: u64) -> MappingReport {
+/// The back end's work on one flight.
+pub struct MappedFlight {
+    pub report: MappingReport,
+    /// The served map as a walker holds it after every batch's delta.
+    pub served: BTreeMap<u64, LandmarkWire>,
+    /// The drone's true keyframe camera positions (world frame = map frame).
+    pub keyframes: Vec<Vector3<f64>>,
+}
+
+/// Flies the scenario's plan on drifting odometry and runs the back end over its
+/// keyframes.
+pub fn map_the_flight(scenario: &str, seed: u64) -> MappedFlight {
     let scenario = sim::Scenario::builtin(scenario, seed).expect("builtin scenario");
     let config = DroneConfig {
         seed,
@@ -24,20 +43,37 @@ pub fn map_the_flight(scenario: &str, seed: u64) -> MappingReport {
     )
     .expect("drone");
     let mut backend = TeamLandmarks::new(BackendConfig::default());
+    let mut served = BTreeMap::new();
+    let mut apply = |delta: Option<map_server::landmarks::LandmarkDelta>| {
+        if let Some(delta) = delta {
+            for id in &delta.removed {
+                served.remove(id);
+            }
+            served.extend(delta.landmarks.into_iter().map(|l| (l.id, l)));
+        }
+    };
     let period = drone.frame_period_s();
     let mut now = 0.0;
     while !drone.flight_done() {
         while let Some(frame) = drone.next_frame(now) {
             if let Some(keyframe) = frame.keyframe {
                 backend.ingest(&keyframe);
-                backend.run_round();
+                apply(backend.run_round());
             }
         }
         now += period;
     }
     backend.ingest(&drone.final_keyframe());
-    backend.run_round();
-    tandem::grade_mapping(backend.summary(), drone.keyframe_truth())
+    apply(backend.run_round());
+    MappedFlight {
+        report: tandem::grade_mapping(backend.summary(), drone.keyframe_truth()),
+        served,
+        keyframes: drone
+            .keyframe_truth()
+            .iter()
+            .map(|k| k.world_from_camera_xyz_m.into())
+            .collect(),
+    }
 }
 
 /// Bundle adjustment must make the drifting odometry's keyframes more accurate on every
@@ -48,7 +84,7 @@ pub fn map_the_flight(scenario: &str, seed: u64) -> MappingReport {
 fn bundle_adjustment_corrects_the_drones_drift_on_every_seed() {
     let graded: Vec<(u64, f64, f64)> = (1..=3)
         .map(|seed| {
-            let report = map_the_flight("scaffold", seed);
+            let report = map_the_flight("scaffold", seed).report;
             let before = report.drone_ate_before_ba_m.expect("keyframes");
             let after = report.drone_ate_after_ba_m.expect("adjusted keyframes");
             eprintln!("seed {seed}: ATE {before:.3} -> {after:.3} m, {report:?}");
@@ -61,4 +97,131 @@ fn bundle_adjustment_corrects_the_drones_drift_on_every_seed() {
             "seed {seed}: bundle adjustment left ATE {after:.3} m of {before:.3} m"
         );
     }
+}
+
+/// Where the walker is put down with no prior, world frame (= map frame).
+struct Start {
+    name: &'static str,
+    xy_m: [f64; 2],
+    yaw_rad: f64,
+}
+
+/// How one start went: frames taken, localizations accepted, wrong ones among them
+/// (over 0.5 m off), their errors, and how close the drone's camera ever came.
+#[derive(Debug)]
+struct StartOutcome {
+    frames: usize,
+    accepted: usize,
+    wrong: usize,
+    position_rmse_m: f64,
+    yaw_rmse_deg: f64,
+    nearest_drone_m: f64,
+}
+
+/// Stands the walker at `start` for a second (the EKF settles its tilt), then sways its
+/// heading by ±0.4 rad for eight seconds while every 0.2 s camera frame is localized in
+/// the served map by the walker's own estimator, with no pose prior.
+fn localize_at(flight: &MappedFlight, start: &Start) -> StartOutcome {
+    let mut scenario = sim::Scenario::builtin("scaffold", 1).expect("scenario");
+    scenario.walker.start_xy_m = start.xy_m;
+    scenario.walker.start_yaw_rad = start.yaw_rad;
+    let mut body = SimulatedWalker::new(&scenario, &WalkerConfig::default()).expect("walker");
+    let mut estimator = OnboardEstimator::new(
+        EstimatorConfig::default(),
+        *body.camera(),
+        body.camera_mount(),
+        0.0,
+    );
+    let served: Vec<LandmarkWire> = flight.served.values().cloned().collect();
+    estimator.on_landmarks(&served, &[]);
+    let camera = (body.map_from_body() * body.camera_mount())
+        .translation
+        .vector;
+    let nearest_drone_m = flight
+        .keyframes
+        .iter()
+        .map(|k| (k - camera).norm())
+        .fold(f64::INFINITY, f64::min);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (h, steps_per_frame) = (0.0025, 80);
+    let (mut frames, mut accepted, mut wrong) = (0, 0, 0);
+    let (mut position_sq, mut yaw_sq) = (0.0, 0.0);
+    for k in 1..=(9.0 / h) as usize {
+        let t = k as f64 * h;
+        let command = navigation::VelocityCommand {
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            yaw_rate_radps: if t > 1.0 { 0.4 * (t - 1.0).cos() } else { 0.0 },
+        };
+        let outcome = body.step(command, h);
+        assert!(!outcome.fell, "{}: the test's own sway falls", start.name);
+        let (imu, legs) = body.proprioception(t);
+        estimator.propagate(imu.as_ref(), &legs);
+        if t <= 1.0 || k % steps_per_frame != 0 {
+            continue;
+        }
+        frames += 1;
+        let record = estimator.on_camera_frame(t, &body.camera_keypoints(&mut rng));
+        let Some([x, y, z, yaw]) = record.map_from_body else {
+            continue;
+        };
+        let truth = body.map_from_body();
+        let position_error = (Vector3::new(x, y, z) - truth.translation.vector).norm();
+        let yaw_error = (yaw - truth.rotation.euler_angles().2 + std::f64::consts::PI)
+            .rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        accepted += 1;
+        wrong += usize::from(position_error > 0.5);
+        position_sq += position_error.powi(2);
+        yaw_sq += yaw_error.to_degrees().powi(2);
+    }
+    let n = accepted.max(1) as f64;
+    StartOutcome {
+        frames,
+        accepted,
+        wrong,
+        position_rmse_m: (position_sq / n).sqrt(),
+        yaw_rmse_deg: (yaw_sq / n).sqrt(),
+        nearest_drone_m,
+    }
+}
+
+/// No-prior localization in the served (pruned) scaffold map from five places the walker
+/// could be put down, among them a floor corner the drone only overflew at 3.5 m: there
+/// the walker's camera, half a metre above the floor and looking ahead, sees the ground
+/// at grazing angles it was never mapped from.
+#[test]
+fn the_walker_localizes_with_no_prior_from_several_starts() {
+    let flight = map_the_flight("scaffold", 1);
+    let starts = [
+        ("deck, the mission's start", [1.0, 4.0], 0.0),
+        ("walkway, facing the ramp", [4.5, 4.35], 0.0),
+        ("floor west of the obstacle", [1.0, 1.2], 0.0),
+        ("ramp foot, facing the goal", [6.95, 1.5], -1.57),
+        ("far floor corner", [8.9, 4.6], std::f64::consts::PI),
+    ]
+    .map(|(name, xy_m, yaw_rad)| Start {
+        name,
+        xy_m,
+        yaw_rad,
+    });
+    let outcomes: Vec<StartOutcome> = starts.iter().map(|s| localize_at(&flight, s)).collect();
+    for (start, o) in starts.iter().zip(&outcomes) {
+        println!("{}: {o:?}", start.name);
+    }
+    for (start, o) in starts.iter().zip(&outcomes) {
+        let name = start.name;
+        assert_eq!(o.wrong, 0, "{name}: wrong poses accepted: {o:?}");
+        assert!(
+            2 * o.accepted >= o.frames,
+            "{name}: too few localizations: {o:?}"
+        );
+        assert!(o.position_rmse_m <= 0.05, "{name}: position error {o:?}");
+        assert!(o.yaw_rmse_deg <= 1.0, "{name}: yaw error {o:?}");
+    }
+    let corner = outcomes.last().expect("starts");
+    assert!(
+        corner.nearest_drone_m > 2.9,
+        "the corner start was seen from close by: {corner:?}"
+    );
 }

@@ -17,6 +17,9 @@ pub struct MapLandmark {
     pub id: u64,
     pub position: Point3<f64>,
     pub descriptor: Descriptor,
+    /// Standard deviation of the position per axis, metres (0: exact).
+    #[serde(default)]
+    pub position_sigma_m: f64,
 }
 
 /// A detected feature of the current frame (pixel in the distorted image).
@@ -255,8 +258,9 @@ impl Localizer {
             .iter()
             .filter_map(|m| {
                 let kp = &keypoints[m.keypoint];
-                let point = self.landmarks[m.landmark].position;
-                Correspondence::new(camera, kp.pixel, point).map(|c| (m, c))
+                let landmark = &self.landmarks[m.landmark];
+                Correspondence::new(camera, kp.pixel, landmark.position)
+                    .map(|c| (m, c.with_point_sigma(landmark.position_sigma_m)))
             })
             .unzip();
         let required = params.min_inliers.max(3);

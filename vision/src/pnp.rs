@@ -28,6 +28,10 @@ pub struct Correspondence {
     pub pixel: Point2<f64>,
     pub bearing: Vector3<f64>,
     pub point: Point3<f64>,
+    /// Standard deviation of the point's position per axis, metres (0: exact). A map
+    /// point's error, seen from close by, outweighs the pixel noise: refinement weighs
+    /// the residual by both and the covariance carries both.
+    pub point_sigma_m: f64,
 }
 
 impl Correspondence {
@@ -38,7 +42,20 @@ impl Correspondence {
             pixel,
             bearing,
             point,
+            point_sigma_m: 0.0,
         })
+    }
+
+    /// The same correspondence with an uncertain point.
+    pub fn with_point_sigma(self, point_sigma_m: f64) -> Self {
+        Self {
+            point_sigma_m: if point_sigma_m.is_finite() {
+                point_sigma_m.max(0.0)
+            } else {
+                0.0
+            },
+            ..self
+        }
     }
 }
 
@@ -300,8 +317,9 @@ pub fn refine(
     params: &PnpParams,
 ) -> Result<(Isometry3<f64>, Matrix6<f64>, f64), PnpError> {
     let mut pose = *world_from_camera;
+    let sigma2 = params.pixel_sigma_px * params.pixel_sigma_px;
     let (mut h, mut g, mut cost) =
-        normal_equations(camera, corrs, &pose).ok_or(PnpError::Degenerate)?;
+        normal_equations(camera, corrs, &pose, sigma2).ok_or(PnpError::Degenerate)?;
     let mut lambda = 1e-4;
     for _ in 0..params.refine_iterations {
         let mut damped = h;
@@ -313,7 +331,7 @@ pub fn refine(
             continue;
         };
         let candidate = apply_left(&step, &pose);
-        match normal_equations(camera, corrs, &candidate) {
+        match normal_equations(camera, corrs, &candidate, sigma2) {
             Some((h2, g2, c2)) if c2 <= cost => {
                 let converged = step.norm() < 1e-12 || cost - c2 < 1e-14 * cost.max(1e-30);
                 (pose, h, g, cost) = (candidate, h2, g2, c2);
@@ -326,10 +344,19 @@ pub fn refine(
         }
     }
     let info = h.cholesky().ok_or(PnpError::Degenerate)?;
-    let sigma2 = params.pixel_sigma_px * params.pixel_sigma_px;
     let covariance = info.inverse() * sigma2;
-    let rms = (cost / corrs.len().max(1) as f64).sqrt();
+    let rms = rms_px(camera, corrs, &pose);
     Ok((pose, covariance, rms))
+}
+
+/// Unweighted RMS reprojection error, pixels.
+fn rms_px(camera: &Camera, corrs: &[Correspondence], pose: &Isometry3<f64>) -> f64 {
+    let cam_from_world = pose.inverse();
+    let sum: f64 = corrs
+        .iter()
+        .filter_map(|c| squared_error(camera, c, &cam_from_world))
+        .sum();
+    (sum / corrs.len().max(1) as f64).sqrt()
 }
 
 /// `(Exp(ω), ρ) · T` for `δ = [ω, ρ]`.
@@ -342,11 +369,16 @@ fn apply_left(delta: &Vector6<f64>, pose: &Isometry3<f64>) -> Isometry3<f64> {
     )
 }
 
-/// JᵀJ, Jᵀr and Σ r² of the pixel residuals at world_from_camera `pose`.
+/// JᵀWJ, JᵀWr and Σ rᵀWr of the pixel residuals at world_from_camera `pose`, with
+/// `W = σ²_px (σ²_px I + σ²_point J_p J_pᵀ)⁻¹`: a point's error moves its pixel through
+/// the projection's Jacobian `J_p` (which is minus the translation block of the pose
+/// Jacobian). With exact points `W = I` and `σ²_px (JᵀWJ)⁻¹` is the plain pixel-noise
+/// covariance.
 fn normal_equations(
     camera: &Camera,
     corrs: &[Correspondence],
     pose: &Isometry3<f64>,
+    pixel_variance: f64,
 ) -> Option<(Matrix6<f64>, Vector6<f64>, f64)> {
     let cam_from_world = pose.inverse();
     let r_cw = cam_from_world.rotation.to_rotation_matrix().into_inner();
@@ -359,9 +391,19 @@ fn normal_equations(
             return None;
         }
         let (r, j) = residual_and_jacobian(camera, c, &p, &r_cw);
-        h += j.transpose() * j;
-        g += j.transpose() * r;
-        cost += r.norm_squared();
+        if c.point_sigma_m > 0.0 {
+            let j_point = j.fixed_view::<2, 3>(0, 3);
+            let spread = j_point * j_point.transpose() * c.point_sigma_m.powi(2);
+            let w = (nalgebra::Matrix2::identity() * pixel_variance + spread).try_inverse()?
+                * pixel_variance;
+            h += j.transpose() * w * j;
+            g += j.transpose() * w * r;
+            cost += (r.transpose() * w * r)[(0, 0)];
+        } else {
+            h += j.transpose() * j;
+            g += j.transpose() * r;
+            cost += r.norm_squared();
+        }
     }
     Some((h, g, cost))
 }
@@ -488,6 +530,49 @@ mod tests {
         println!(
             "50% outliers, 50 seeds: worst {:.4} m, {:.4} deg",
             worst.0, worst.1
+        );
+    }
+
+    /// Points known to 1 cm (0.4–1.3 px at these depths, as much as the pixel noise): with
+    /// their error declared the covariance stays consistent; without it the pose is
+    /// claimed several times as certain as it is.
+    #[test]
+    fn uncertain_points_widen_the_covariance_consistently() {
+        let camera = Camera::vi_sensor();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let point_noise = Normal::new(0.0, 0.01).unwrap();
+        let runs = 300;
+        let (mut declared, mut ignored) = (0.0, 0.0);
+        for _ in 0..runs {
+            let (truth, exact) = scene(&mut rng, &camera, 12, 0, 0.5);
+            let corrs: Vec<Correspondence> = exact
+                .iter()
+                .map(|c| {
+                    let shift = Vector3::from_fn(|_, _| point_noise.sample(&mut rng));
+                    Correspondence {
+                        point: c.point + shift,
+                        ..*c
+                    }
+                })
+                .collect();
+            let nees = |corrs: &[Correspondence]| {
+                let (pose, cov, _) =
+                    refine(&camera, corrs, &truth, &PnpParams::default()).expect("pose");
+                let e = pose_error(&truth, &pose);
+                (e.transpose() * cov.try_inverse().expect("invertible") * e)[(0, 0)]
+            };
+            let with_sigma: Vec<Correspondence> =
+                corrs.iter().map(|c| c.with_point_sigma(0.01)).collect();
+            declared += nees(&with_sigma);
+            ignored += nees(&corrs);
+        }
+        let (declared, ignored) = (declared / runs as f64, ignored / runs as f64);
+        println!("mean NEES (dof 6): points' error declared {declared:.2}, ignored {ignored:.2}");
+        // 300 runs: the mean of χ²(6) has a standard deviation of 0.2.
+        assert!((5.0..7.0).contains(&declared), "declared {declared}");
+        assert!(
+            ignored > 2.0 * declared,
+            "ignored {ignored}, declared {declared}"
         );
     }
 

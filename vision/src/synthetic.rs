@@ -192,6 +192,7 @@ impl Scene {
                 id: landmarks.len() as u64,
                 position: p,
                 descriptor: Descriptor::random(&mut rng),
+                position_sigma_m: 0.0,
             });
             normals.push(face.normal);
         }

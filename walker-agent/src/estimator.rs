@@ -14,7 +14,7 @@ use estimation::{
     MapAlignmentParams, MapPose, MapUpdateOutcome,
 };
 use nalgebra::{Isometry3, Matrix3, Matrix6};
-use protocol::MapBatch;
+use protocol::{LandmarkWire, MapBatch};
 use vision::{Camera, Keypoint, LocalizationParams, Localizer, MapLandmark};
 
 use crate::pose::PoseEstimate;
@@ -30,13 +30,20 @@ pub struct EstimatorConfig {
     pub localization_enabled: bool,
     /// Smallest time between two rebuilds of the descriptor index, seconds.
     pub index_rebuild_period_s: f64,
-    /// Error of the served map itself, added to every localization's covariance.
+    /// Error the served map shares across its landmarks, added to every localization's
+    /// covariance.
     pub map_position_sigma_m: f64,
     pub map_rotation_sigma_rad: f64,
     /// A map pose whose tilt disagrees with the EKF's by more than this is refused. Both
     /// frames are gravity aligned, and the EKF's roll and pitch are good to about 1°, so
     /// a PnP pose from few inliers that is tilted by more is a wrong one.
     pub max_tilt_disagreement_rad: f64,
+    /// A localization whose own covariance allows more than these (position: root of
+    /// the trace) is refused: from four or five close, uncertain landmarks the yaw is
+    /// good to only a few degrees, and as the first pose it would seed the map alignment
+    /// that far off.
+    pub max_position_sigma_m: f64,
+    pub max_yaw_sigma_rad: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -56,6 +63,8 @@ impl Default for EstimatorConfig {
             map_position_sigma_m: 0.05,
             map_rotation_sigma_rad: 0.5f64.to_radians(),
             max_tilt_disagreement_rad: 3f64.to_radians(),
+            max_position_sigma_m: 0.15,
+            max_yaw_sigma_rad: 1.5f64.to_radians(),
         }
     }
 }
@@ -75,6 +84,10 @@ pub struct LocalizationRecord {
     pub query_ms: f64,
     /// The localized body pose, map frame (x, y, z, yaw), when it succeeded.
     pub map_from_body: Option<[f64; 4]>,
+    /// Its standard deviations from the localization's own covariance (pixel noise and
+    /// the matched landmarks' errors): position (root of the trace, m) and yaw (degrees).
+    pub position_sigma_m: Option<f64>,
+    pub yaw_sigma_deg: Option<f64>,
 }
 
 pub struct OnboardEstimator {
@@ -136,18 +149,24 @@ impl OnboardEstimator {
 
     /// Applies a map batch's landmark delta to the walker's copy of the served map.
     pub fn on_map_batch(&mut self, batch: &MapBatch) {
-        for id in &batch.removed_landmarks {
+        self.on_landmarks(&batch.landmarks, &batch.removed_landmarks);
+    }
+
+    /// Applies a landmark delta: `added` replace any earlier value, `removed` go.
+    pub fn on_landmarks(&mut self, added: &[LandmarkWire], removed: &[u64]) {
+        for id in removed {
             self.landmarks.remove(id);
         }
-        for l in &batch.landmarks {
+        for l in added {
             let landmark = MapLandmark {
                 id: l.id,
                 position: l.position_m.into(),
                 descriptor: vision::Descriptor(l.descriptor),
+                position_sigma_m: f64::from(l.sigma_m),
             };
             self.landmarks.insert(l.id, landmark);
         }
-        self.index_stale |= !batch.landmarks.is_empty() || !batch.removed_landmarks.is_empty();
+        self.index_stale |= !added.is_empty() || !removed.is_empty();
     }
 
     /// One 400 Hz step: the IMU sample (if one arrived) and the legs' stance feet.
@@ -182,18 +201,23 @@ impl OnboardEstimator {
             fused: None,
             query_ms,
             map_from_body: None,
+            position_sigma_m: None,
+            yaw_sigma_deg: None,
         };
         if let Some(Ok(pose)) = result {
             record.correspondences = pose.correspondences;
             record.inliers = pose.inliers;
             let map_pose = self.body_pose(t_s, &pose);
-            let tilt = tilt_between(&map_pose.map_from_body, &self.ekf.odom_from_body());
-            if tilt > self.config.max_tilt_disagreement_rad {
+            let (position_sigma, yaw_sigma) = pose_sigmas(&pose);
+            record.position_sigma_m = Some(position_sigma);
+            record.yaw_sigma_deg = Some(yaw_sigma.to_degrees());
+            if let Some(reason) = self.refusal(&map_pose, position_sigma, yaw_sigma) {
                 tracing::debug!(
                     t_s,
                     inliers = pose.inliers,
-                    tilt_deg = tilt.to_degrees(),
-                    "localization refused: its tilt disagrees with the EKF's"
+                    position_sigma_m = position_sigma,
+                    yaw_sigma_deg = yaw_sigma.to_degrees(),
+                    "localization refused: {reason}"
                 );
                 self.log.push(record);
                 return record;
@@ -251,6 +275,22 @@ impl OnboardEstimator {
         }
     }
 
+    /// Why a localization is not taken, when it is not.
+    fn refusal(&self, map_pose: &MapPose, position_sigma: f64, yaw_sigma: f64) -> Option<String> {
+        if position_sigma > self.config.max_position_sigma_m
+            || yaw_sigma > self.config.max_yaw_sigma_rad
+        {
+            return Some("too uncertain".into());
+        }
+        let tilt = tilt_between(&map_pose.map_from_body, &self.ekf.odom_from_body());
+        (tilt > self.config.max_tilt_disagreement_rad).then(|| {
+            format!(
+                "its tilt disagrees with the EKF's by {:.1}°",
+                tilt.to_degrees()
+            )
+        })
+    }
+
     /// The camera's map pose turned into the body's, with the covariance carried through
     /// the rigid mount: PnP's `[rotation, translation]` left perturbation of the camera
     /// becomes `(position, rotation)` of the body (`δp = δt − [p]× δθ`).
@@ -264,7 +304,8 @@ impl OnboardEstimator {
             .copy_from(&Matrix3::identity());
         j.fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&Matrix3::identity());
-        // PnP's covariance holds the pixel noise only; the landmarks' own error (a few
+        // PnP's covariance holds the pixel noise and each landmark's own error; the error
+        // the served map shares across its landmarks (its scale and offset, a few
         // centimetres after bundle adjustment) adds to every pose computed from them.
         let p = self.config.map_position_sigma_m.powi(2);
         let r = self.config.map_rotation_sigma_rad.powi(2);
@@ -291,4 +332,13 @@ impl OnboardEstimator {
 fn tilt_between(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
     let up = nalgebra::Vector3::z();
     (a.rotation.inverse() * up).angle(&(b.rotation.inverse() * up))
+}
+
+/// Position (root of the trace, m) and yaw (rad) standard deviations of a localization.
+fn pose_sigmas(pose: &vision::PoseEstimate) -> (f64, f64) {
+    let position = vision::pnp::position_covariance(&pose.world_from_camera, &pose.covariance);
+    (
+        position.trace().max(0.0).sqrt(),
+        pose.covariance[(2, 2)].max(0.0).sqrt(),
+    )
 }
