@@ -7,12 +7,12 @@
 //! ground truth: poses come from the odometry, keypoints from the simulated front end.
 
 use nalgebra::Isometry3;
-use protocol::{DepthAnchor, DepthBatch, Keyframe, ObservationWire, RobotId, Seq};
+use protocol::{DepthAnchor, DepthBatch, Keyframe, KeyframeCapture, RobotId, Seq};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use terrain::{QuadraticSigma, RangeNoiseModel};
 
-use crate::keyframes::{KeyframePolicy, KeyframeSelector};
+use vision::{KeyframePolicy, KeyframeSelector};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DroneError {
@@ -35,7 +35,7 @@ impl Default for DroneConfig {
         Self {
             seed: 1,
             frame_period_s: 0.2,
-            keyframes: KeyframePolicy::default(),
+            keyframes: KeyframePolicy::aerial(),
             poses: link::cli::PoseSource::GroundTruth,
         }
     }
@@ -166,26 +166,14 @@ impl Drone {
                 world_from_camera_xyz_m: world_from_camera.translation.vector.into(),
                 odom_from_camera_xyz_m: odom_from_camera.translation.vector.into(),
             });
-            Keyframe {
-                robot: self.robot.clone(),
-                seq: Seq(0),
+            let capture = KeyframeCapture {
                 index,
                 stamp_secs: t_s,
-                odom_from_camera: protocol::convert::pose_with_covariance(
-                    &odom_from_camera,
-                    covariance,
-                ),
-                camera: protocol::convert::camera_to_wire(&s.vision.camera),
-                observations: tracked
-                    .iter()
-                    .map(|o| ObservationWire {
-                        pixel: [o.pixel.x as f32, o.pixel.y as f32],
-                        descriptor: o.descriptor.0,
-                        track: o.track_id,
-                    })
-                    .collect(),
-                final_keyframe: false,
-            }
+                odom_from_camera,
+                covariance,
+                tracked,
+            };
+            Keyframe::from_capture(self.robot.clone(), &s.vision.camera, &capture)
         });
         let frame = s.depth.capture(&s.world, &world_from_camera, &mut self.rng);
         // True poses need no re-anchoring: the depth stays where it was measured.
@@ -257,16 +245,13 @@ impl Drone {
         let pose = self
             .last_keyframe
             .map_or_else(Isometry3::identity, |(_, p)| p);
-        Keyframe {
-            robot: self.robot.clone(),
-            seq: Seq(0),
-            index: self.keyframe_truth.len() as u64,
-            stamp_secs: self.sensors.flight.duration_s(),
-            odom_from_camera: protocol::convert::pose_with_covariance(&pose, [0.0; 36]),
-            camera: protocol::convert::camera_to_wire(&self.sensors.vision.camera),
-            observations: Vec::new(),
-            final_keyframe: true,
-        }
+        Keyframe::final_marker(
+            self.robot.clone(),
+            &self.sensors.vision.camera,
+            self.keyframe_truth.len() as u64,
+            self.sensors.flight.duration_s(),
+            &pose,
+        )
     }
 
     /// True once every frame of the flight has been taken.

@@ -5,7 +5,6 @@
 //! [`runtime::run`] paces it on a clock and streams its frames.
 
 pub mod drone;
-pub mod keyframes;
 pub mod runtime;
 
 pub use drone::{Drone, DroneConfig};

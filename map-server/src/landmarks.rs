@@ -93,10 +93,15 @@ impl TeamLandmarks {
         self.pending.push(to_backend(keyframe));
     }
 
-    /// True when a round is due: enough new keyframes, or any after a robot finished.
+    /// True when a round is due: enough new keyframes, or the last ones of a robot that
+    /// finished (another robot's keyframes still wait for a full round, so a walker
+    /// mapping after the drone landed does not start a round per keyframe).
     pub fn round_due(&self) -> bool {
-        let n = self.pending.len();
-        n >= self.config.keyframes_per_round || (n > 0 && !self.finished.is_empty())
+        self.pending.len() >= self.config.keyframes_per_round
+            || self
+                .pending
+                .iter()
+                .any(|k| self.finished.contains(&k.robot.0))
     }
 
     /// Runs one round of the back end when due; returns the served map's delta.

@@ -241,19 +241,46 @@ fn tilt_variance(covariance: &Matrix6<f64>, config: &OptimizeConfig) -> f64 {
 }
 
 /// Information of the relative motion a → b in camera b's tangent space (rotation,
-/// translation): [`relative_covariance`] rotated into camera b and floored.
+/// translation): [`relative_covariance`] rotated into camera b and floored. Where that
+/// difference is not a covariance (the filter's covariance shrank between the two, as the
+/// walker's EKF does on the ramp where tilt and position trade places), it says nothing
+/// about the relative motion, and clamping its negative directions to zero made them the
+/// tightest priors of the map (0.5 mm against a centimetre of real error, which bent
+/// the drone's map by half a centimetre); the two keyframes' covariances summed, the
+/// bound for errors of unknown correlation, take its place.
 pub fn relative_information(
     a: &crate::Keyframe,
     b: &crate::Keyframe,
     config: &OptimizeConfig,
 ) -> Matrix6<f64> {
-    let growth = relative_covariance(a, b);
-    // Reorder (translation, rotation) to (rotation, translation).
+    let difference = in_camera_b(&relative_covariance(a, b), b);
+    let Some(eig) = SymmetricEigen::try_new(difference, 1e-12, 200) else {
+        return floor_information(config);
+    };
+    let tolerance = 1e-9 * eig.eigenvalues.abs().max();
+    let local = if eig.eigenvalues.min() >= -tolerance {
+        eig.eigenvectors
+            * Matrix6::from_diagonal(&eig.eigenvalues.map(|l| l.max(0.0)))
+            * eig.eigenvectors.transpose()
+    } else {
+        in_camera_b(&(a.covariance + b.covariance), b)
+    };
+    let (fr, fm) = (config.prior_floor_rad.powi(2), config.prior_floor_m.powi(2));
+    let floored = local + Matrix6::from_diagonal(&nalgebra::Vector6::new(fr, fr, fr, fm, fm, fm));
+    match floored.try_inverse() {
+        Some(information) => 0.5 * (information + information.transpose()),
+        None => floor_information(config),
+    }
+}
+
+/// An odometry-frame (translation, rotation) covariance as (rotation, translation) in
+/// camera b's tangent space, symmetrised.
+fn in_camera_b(covariance: &Matrix6<f64>, b: &crate::Keyframe) -> Matrix6<f64> {
     let mut reordered = Matrix6::zeros();
     let map = [3, 4, 5, 0, 1, 2];
     for i in 0..6 {
         for j in 0..6 {
-            reordered[(i, j)] = growth[(map[i], map[j])];
+            reordered[(i, j)] = covariance[(map[i], map[j])];
         }
     }
     let r = b
@@ -265,19 +292,7 @@ pub fn relative_information(
     rot.fixed_view_mut::<3, 3>(0, 0).copy_from(&r.transpose());
     rot.fixed_view_mut::<3, 3>(3, 3).copy_from(&r.transpose());
     let local = rot * reordered * rot.transpose();
-    // A covariance that shrank (a filter reset) gives no negative variance.
-    let Some(eig) = SymmetricEigen::try_new(0.5 * (local + local.transpose()), 1e-12, 200) else {
-        return floor_information(config);
-    };
-    let psd = eig.eigenvectors
-        * Matrix6::from_diagonal(&eig.eigenvalues.map(|l| l.max(0.0)))
-        * eig.eigenvectors.transpose();
-    let (fr, fm) = (config.prior_floor_rad.powi(2), config.prior_floor_m.powi(2));
-    let floored = psd + Matrix6::from_diagonal(&nalgebra::Vector6::new(fr, fr, fr, fm, fm, fm));
-    match floored.try_inverse() {
-        Some(information) => 0.5 * (information + information.transpose()),
-        None => floor_information(config),
-    }
+    0.5 * (local + local.transpose())
 }
 
 /// Covariance of the odometry's motion from keyframe a to b, in the odometry frame
@@ -398,4 +413,71 @@ fn landmark_covariance(
     let l = map.landmarks.get(&id)?;
     let views = map.views(&l.observations);
     triangulate::covariance(&map.camera, &views, &position, sigma_px)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Translation3;
+
+    fn keyframe(x_m: f64, position_sigma_m: [f64; 3]) -> crate::Keyframe {
+        let [sx, sy, sz] = position_sigma_m;
+        crate::Keyframe {
+            robot: crate::RobotId("walker1".into()),
+            seq: 0,
+            time_s: 0.0,
+            odom_from_camera: Isometry3::from_parts(
+                Translation3::new(x_m, 0.0, 0.5),
+                UnitQuaternion::identity(),
+            ),
+            covariance: Matrix6::from_diagonal(&Vector6::new(
+                sx * sx,
+                sy * sy,
+                sz * sz,
+                1e-6,
+                1e-6,
+                1e-4,
+            )),
+            observations: Vec::new(),
+        }
+    }
+
+    /// Translation variances of the relative prior, camera b's axes.
+    fn prior_variances(a: &crate::Keyframe, b: &crate::Keyframe) -> Vector3<f64> {
+        let information = relative_information(a, b, &OptimizeConfig::default());
+        let covariance = information.try_inverse().expect("invertible");
+        Vector3::new(covariance[(3, 3)], covariance[(4, 4)], covariance[(5, 5)])
+    }
+
+    #[test]
+    fn a_grown_covariance_gives_its_growth() {
+        // No heading variance: the lever adds nothing, the growth is the difference.
+        let mut a = keyframe(0.0, [0.02, 0.02, 0.01]);
+        let mut b = keyframe(0.35, [0.03, 0.025, 0.012]);
+        a.covariance[(5, 5)] = 0.0;
+        b.covariance[(5, 5)] = 0.0;
+        let v = prior_variances(&a, &b);
+        let floor = OptimizeConfig::default().prior_floor_m.powi(2);
+        let expected = [
+            0.03f64.powi(2) - 0.02f64.powi(2),
+            0.025f64.powi(2) - 0.02f64.powi(2),
+        ];
+        for (got, want) in v.iter().zip(expected) {
+            assert!((got - want - floor).abs() < 1e-9, "{got} against {want}");
+        }
+    }
+
+    /// A filter whose covariance shrank between two keyframes says nothing about the
+    /// motion between them: the prior must be loose there, not the floor's 0.5 mm.
+    #[test]
+    fn a_shrunk_covariance_gives_a_loose_prior() {
+        let a = keyframe(0.0, [0.02, 0.02, 0.01]);
+        let b = keyframe(0.35, [0.01, 0.03, 0.012]);
+        let v = prior_variances(&a, &b);
+        assert!(
+            v.min() > 0.01f64.powi(2),
+            "relative prior as tight as {:.4} m",
+            v.min().sqrt()
+        );
+    }
 }

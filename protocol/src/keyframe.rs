@@ -74,6 +74,69 @@ pub struct Keyframe {
     pub final_keyframe: bool,
 }
 
+/// A camera frame picked as a keyframe, before it is on the wire.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyframeCapture {
+    /// The robot's own keyframe number (see [`Keyframe::index`]).
+    pub index: u64,
+    pub stamp_secs: f64,
+    pub odom_from_camera: nalgebra::Isometry3<f64>,
+    /// Of `odom_from_camera`, in the order of [`PoseWithCovariance`].
+    pub covariance: [f64; 36],
+    pub tracked: Vec<vision::TrackedKeypoint>,
+}
+
+impl Keyframe {
+    /// The wire form of `robot`'s capture (the reliable sender stamps `seq`).
+    pub fn from_capture(
+        robot: RobotId,
+        camera: &vision::Camera,
+        capture: &KeyframeCapture,
+    ) -> Self {
+        Keyframe {
+            robot,
+            seq: Seq(0),
+            index: capture.index,
+            stamp_secs: capture.stamp_secs,
+            odom_from_camera: crate::convert::pose_with_covariance(
+                &capture.odom_from_camera,
+                capture.covariance,
+            ),
+            camera: crate::convert::camera_to_wire(camera),
+            observations: capture
+                .tracked
+                .iter()
+                .map(|o| ObservationWire {
+                    pixel: [o.pixel.x as f32, o.pixel.y as f32],
+                    descriptor: o.descriptor.0,
+                    track: o.track_id,
+                })
+                .collect(),
+            final_keyframe: false,
+        }
+    }
+
+    /// The marker that ends `robot`'s keyframe stream: the last pose, no keypoints.
+    pub fn final_marker(
+        robot: RobotId,
+        camera: &vision::Camera,
+        index: u64,
+        stamp_secs: f64,
+        odom_from_camera: &nalgebra::Isometry3<f64>,
+    ) -> Self {
+        Keyframe {
+            robot,
+            seq: Seq(0),
+            index,
+            stamp_secs,
+            odom_from_camera: crate::convert::pose_with_covariance(odom_from_camera, [0.0; 36]),
+            camera: crate::convert::camera_to_wire(camera),
+            observations: Vec::new(),
+            final_keyframe: true,
+        }
+    }
+}
+
 impl Validate for Keyframe {
     fn validate(&self) -> Result<(), ValidationError> {
         self.robot.check()?;

@@ -439,14 +439,6 @@ impl Default for TrackerParams {
     }
 }
 
-/// A keypoint with the id of the track it belongs to; no ground truth.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TrackedObservation {
-    pub pixel: Point2<f64>,
-    pub descriptor: Descriptor,
-    pub track_id: u64,
-}
-
 /// Track ids for one camera's successive frames, as a KLT or descriptor front end would
 /// assign them: a landmark seen in consecutive frames keeps its id; once lost and seen
 /// again it gets a new one; an outlier always gets a fresh one.
@@ -470,7 +462,7 @@ impl FeatureTracker {
     }
 
     /// Numbers the next frame's observations.
-    pub fn track(&mut self, observations: &[Observation]) -> Vec<TrackedObservation> {
+    pub fn track(&mut self, observations: &[Observation]) -> Vec<vision::TrackedKeypoint> {
         let mut current = HashMap::with_capacity(observations.len());
         let out = observations
             .iter()
@@ -491,7 +483,7 @@ impl FeatureTracker {
                 if let Some(l) = o.truth_landmark {
                     current.insert(l, (track_id, o.pixel));
                 }
-                TrackedObservation {
+                vision::TrackedKeypoint {
                     pixel: o.pixel,
                     descriptor: o.descriptor,
                     track_id,

@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use drone_agent::drone::{Drone, DroneConfig};
+use drone_agent::drone::{Drone, DroneConfig, KeyframeTruth};
 use link::cli::PoseSource;
 use map_server::landmarks::{BackendConfig, TeamLandmarks};
 use nalgebra::Vector3;
@@ -25,6 +25,9 @@ pub struct MappedFlight {
     pub served: BTreeMap<u64, LandmarkWire>,
     /// The drone's true keyframe camera positions (world frame = map frame).
     pub keyframes: Vec<Vector3<f64>>,
+    pub truth: Vec<KeyframeTruth>,
+    /// The back end, to take more robots' keyframes.
+    pub backend: TeamLandmarks,
 }
 
 /// Flies the scenario's plan on drifting odometry and runs the back end over its
@@ -73,6 +76,8 @@ pub fn map_the_flight(scenario: &str, seed: u64) -> MappedFlight {
             .iter()
             .map(|k| k.world_from_camera_xyz_m.into())
             .collect(),
+        truth: drone.keyframe_truth().to_vec(),
+        backend,
     }
 }
 
@@ -161,7 +166,12 @@ fn localize_at(flight: &MappedFlight, start: &Start) -> StartOutcome {
             continue;
         }
         frames += 1;
-        let record = estimator.on_camera_frame(t, &body.camera_keypoints(&mut rng));
+        let keypoints: Vec<vision::Keypoint> = body
+            .camera_frame(&mut rng)
+            .iter()
+            .map(vision::TrackedKeypoint::keypoint)
+            .collect();
+        let record = estimator.on_camera_frame(t, &keypoints);
         let Some([x, y, z, yaw]) = record.map_from_body else {
             continue;
         };
@@ -223,5 +233,100 @@ fn the_walker_localizes_with_no_prior_from_several_starts() {
     assert!(
         corner.nearest_drone_m > 2.9,
         "the corner start was seen from close by: {corner:?}"
+    );
+}
+
+/// The walker's own keyframes, taken on its legged odometry while a test driver walks it
+/// from the deck along the walkway and down the ramp, join the drone's map: the back end
+/// merges the walker's trajectory (descriptor matching and 4-DoF verification) and
+/// adjusts both jointly, and the drone's keyframes stay as accurate as they were.
+#[test]
+fn the_walkers_keyframes_merge_into_the_drones_map() {
+    let mut flight = map_the_flight("scaffold", 1);
+    let drone_only = flight
+        .report
+        .drone_ate_after_ba_m
+        .expect("adjusted keyframes");
+    let scenario = sim::Scenario::builtin("scaffold", 1).expect("scenario");
+    let mut body = SimulatedWalker::new(&scenario, &WalkerConfig::default()).expect("walker");
+    let mut estimator = OnboardEstimator::new(
+        EstimatorConfig::default(),
+        *body.camera(),
+        body.camera_mount(),
+        0.0,
+    );
+    let robot = RobotId::new("walker1".to_owned()).expect("robot id");
+    let waypoints = [[6.95, 4.3], [6.95, 1.2], [7.5, 0.8]];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (h, steps_per_frame) = (0.0025, 80);
+    let (mut next, mut k, mut walker_truth) = (0, 0usize, BTreeMap::new());
+    while next < waypoints.len() {
+        k += 1;
+        let t = k as f64 * h;
+        assert!(t < 120.0, "the driver did not arrive");
+        let p = body.position();
+        if (waypoints[next][0] - p.x).hypot(waypoints[next][1] - p.y) < 0.1 {
+            next += 1;
+            continue;
+        }
+        let outcome = body.step(body.command_towards(waypoints[next], 0.35), h);
+        assert!(
+            !outcome.fell && !outcome.collided,
+            "the driver's path is unsafe at {t}"
+        );
+        let (imu, legs) = body.proprioception(t);
+        estimator.propagate(imu.as_ref(), &legs);
+        if k % steps_per_frame == 0 {
+            let world_from_camera = body.map_from_body() * body.camera_mount();
+            let tracked = body.camera_frame(&mut rng);
+            if let Some(capture) = estimator.keyframe(t, tracked) {
+                walker_truth.insert(capture.index, world_from_camera.translation.vector);
+                let keyframe =
+                    protocol::Keyframe::from_capture(robot.clone(), body.camera(), &capture);
+                flight.backend.ingest(&keyframe);
+                flight.backend.run_round();
+            }
+        }
+    }
+    let (taken, last) = estimator.keyframes_taken();
+    let marker = protocol::Keyframe::final_marker(
+        robot,
+        body.camera(),
+        taken,
+        0.0,
+        &last.expect("keyframes"),
+    );
+    flight.backend.ingest(&marker);
+    flight.backend.run_round();
+    let summary = flight.backend.summary();
+    let joint = tandem::grade_mapping(summary, &flight.truth);
+    let walker_errors: Vec<f64> = summary
+        .keyframe_positions
+        .iter()
+        .filter(|(r, _, _)| r == "walker1")
+        .filter_map(|(_, i, p)| Some((Vector3::from(*p) - walker_truth.get(i)?).norm()))
+        .collect();
+    let walker_rms = (walker_errors.iter().map(|e| e * e).sum::<f64>()
+        / walker_errors.len().max(1) as f64)
+        .sqrt();
+    let after = joint.drone_ate_after_ba_m.expect("adjusted keyframes");
+    println!(
+        "walker keyframes {taken}, merged with {:?} inliers, {} adjusted, RMS error {walker_rms:.3} m; \
+         drone ATE {drone_only:.4} m alone, {after:.4} m with the walker",
+        joint.merge_inliers,
+        walker_errors.len()
+    );
+    assert!(
+        !joint.merge_inliers.is_empty(),
+        "the walker's trajectory was not merged"
+    );
+    assert!(
+        walker_errors.len() as u64 * 10 >= taken * 9,
+        "walker keyframes missing from the map"
+    );
+    assert!(walker_rms < 0.05, "walker keyframes {walker_rms:.3} m off");
+    assert!(
+        after < drone_only + 0.005,
+        "the walker bent the drone's map: {drone_only:.4} -> {after:.4} m"
     );
 }

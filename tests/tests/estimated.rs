@@ -26,8 +26,9 @@ async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
 }
 
 /// The scaffold mission with no ground truth on board: the walker localizes in the
-/// drone's map with no prior, walks on its EKF and reaches the goal; the control frame
-/// never steps by more than the 1 cm.
+/// drone's map with no prior, walks on its EKF and reaches the goal within the issue's
+/// bounds (5 cm, 1°; 1.6 cm, 0.2° measured), the control frame never steps by more than
+/// 1 cm, and the walker's keyframes are merged into the map.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses() {
     let report = estimated(1, Mode::Sequential).await;
@@ -45,12 +46,12 @@ async fn scaffold_succeeds_on_estimated_poses() {
     );
     assert_eq!(loc.wrong_poses, 0, "{summary}");
     let rmse = loc.position_rmse_m.expect("some frames localized");
-    assert!(rmse < 0.1, "localization RMSE {rmse} m: {summary}");
+    assert!(rmse < 0.05, "localization RMSE {rmse} m: {summary}");
     let yaw = loc.yaw_rmse_deg.expect("some frames localized");
     assert!(yaw < 1.0, "localization yaw RMSE {yaw}°: {summary}");
     let estimation = report.estimation.as_ref().expect("the EKF ran");
     let est = estimation.position_rmse_m.expect("map-frame estimates");
-    assert!(est < 0.1, "EKF map-frame RMSE {est} m: {summary}");
+    assert!(est < 0.05, "EKF map-frame RMSE {est} m: {summary}");
     assert!(
         estimation.max_control_jump_m < 0.01,
         "control frame stepped {} m: {summary}",
@@ -64,6 +65,9 @@ async fn scaffold_succeeds_on_estimated_poses() {
         "bundle adjustment left ATE {after} m of {before} m"
     );
     assert!(mapping.landmarks_served < mapping.landmarks_before_prune);
+    // The walker's own keyframes joined the drone's map (the drone's trajectory defines
+    // it; every later one is merged).
+    assert!(!mapping.merge_inliers.is_empty(), "walker not merged: {summary}");
 }
 
 /// Runs seeds 1 to `seeds` in `mode`, then fails listing every run that missed: it must succeed

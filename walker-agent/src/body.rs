@@ -10,7 +10,7 @@ use sim::gait::Gait;
 use sim::imu::{ImuSimulator, MotionDifferentiator};
 use sim::landmarks::LandmarkField;
 use sim::scenario::{EventAction, Solid, TimedEvent};
-use sim::vision_sensor::VisionSensor;
+use sim::vision_sensor::{FeatureTracker, TrackerParams, VisionSensor};
 use sim::{RotatingLaser, Scenario, TruthCriteria, TruthMap, WalkingBase, World};
 
 use crate::config::WalkerConfig;
@@ -48,6 +48,8 @@ pub struct SimulatedWalker {
     next_event: usize,
     proprioception: Proprioception,
     camera: VisionSensor,
+    /// The camera's front end: track ids across frames, for keyframes.
+    tracker: FeatureTracker,
     camera_mount: Isometry3<f64>,
     landmarks: LandmarkField,
     landmark_seed: u64,
@@ -77,6 +79,7 @@ impl SimulatedWalker {
             landmark_seed: seed,
             proprioception,
             camera: VisionSensor::default(),
+            tracker: FeatureTracker::new(TrackerParams::default(), seed ^ 0x7ac4),
             camera_mount: sim::vision_sensor::walker_camera_mount(),
             base,
             laser: RotatingLaser::default(),
@@ -129,17 +132,35 @@ impl SimulatedWalker {
         (imu, legs)
     }
 
-    /// The keypoints of a camera frame taken now.
-    pub fn camera_keypoints(&self, rng: &mut ChaCha8Rng) -> Vec<vision::Keypoint> {
+    /// The tracked keypoints of a camera frame taken now.
+    pub fn camera_frame(&mut self, rng: &mut ChaCha8Rng) -> Vec<vision::TrackedKeypoint> {
         let world_from_camera = self.base.pose_3d() * self.camera_mount;
-        self.camera
-            .observe(&world_from_camera, &self.landmarks, &self.world, rng)
-            .into_iter()
-            .map(|o| vision::Keypoint {
-                pixel: o.pixel,
-                descriptor: o.descriptor,
-            })
-            .collect()
+        let observations =
+            self.camera
+                .observe(&world_from_camera, &self.landmarks, &self.world, rng);
+        self.tracker.track(&observations)
+    }
+
+    /// A test driver on the true pose (not the walker's navigation): turn towards
+    /// `target` (x, y), and walk at `speed_mps` once roughly facing it.
+    pub fn command_towards(&self, target: [f64; 2], speed_mps: f64) -> navigation::VelocityCommand {
+        let pose = self.map_from_body();
+        let (dx, dy) = (
+            target[0] - pose.translation.x,
+            target[1] - pose.translation.y,
+        );
+        let heading_error = (dy.atan2(dx) - pose.rotation.euler_angles().2 + std::f64::consts::PI)
+            .rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        navigation::VelocityCommand {
+            vx_mps: if heading_error.abs() < 0.5 {
+                speed_mps
+            } else {
+                0.0
+            },
+            vy_mps: 0.0,
+            yaw_rate_radps: (1.5 * heading_error).clamp(-0.6, 0.6),
+        }
     }
 
     /// Applies the scenario's events due by `mission_s` (seconds since the walker set

@@ -14,8 +14,11 @@ use estimation::{
     MapAlignmentParams, MapPose, MapUpdateOutcome,
 };
 use nalgebra::{Isometry3, Matrix3, Matrix6};
-use protocol::{LandmarkWire, MapBatch};
-use vision::{Camera, Keypoint, LocalizationParams, Localizer, MapLandmark};
+use protocol::{KeyframeCapture, LandmarkWire, MapBatch};
+use vision::{
+    Camera, KeyframePolicy, KeyframeSelector, Keypoint, LocalizationParams, Localizer, MapLandmark,
+    TrackedKeypoint,
+};
 
 use crate::pose::PoseEstimate;
 
@@ -44,6 +47,8 @@ pub struct EstimatorConfig {
     /// that far off.
     pub max_position_sigma_m: f64,
     pub max_yaw_sigma_rad: f64,
+    /// When a camera frame becomes a keyframe for the map-server (`None`: none sent).
+    pub keyframes: Option<KeyframePolicy>,
 }
 
 impl Default for EstimatorConfig {
@@ -65,6 +70,7 @@ impl Default for EstimatorConfig {
             max_tilt_disagreement_rad: 3f64.to_radians(),
             max_position_sigma_m: 0.15,
             max_yaw_sigma_rad: 1.5f64.to_radians(),
+            keyframes: Some(KeyframePolicy::ground()),
         }
     }
 }
@@ -102,6 +108,9 @@ pub struct OnboardEstimator {
     index_built_s: f64,
     log: Vec<LocalizationRecord>,
     filter_errors: u64,
+    keyframes: Option<KeyframeSelector>,
+    keyframes_taken: u64,
+    last_keyframe: Option<Isometry3<f64>>,
 }
 
 impl OnboardEstimator {
@@ -121,7 +130,6 @@ impl OnboardEstimator {
         );
         Self {
             alignment: MapAlignment::new(config.alignment),
-            config,
             ekf,
             camera,
             body_from_camera,
@@ -131,6 +139,10 @@ impl OnboardEstimator {
             index_built_s: f64::NEG_INFINITY,
             log: Vec::new(),
             filter_errors: 0,
+            keyframes: config.keyframes.map(KeyframeSelector::new),
+            keyframes_taken: 0,
+            last_keyframe: None,
+            config,
         }
     }
 
@@ -238,6 +250,36 @@ impl OnboardEstimator {
         record
     }
 
+    /// The camera frame as a keyframe for the map-server, when the walker has moved or
+    /// turned enough on its odometry since the last one, with the odometry's pose and
+    /// covariance carried through the rigid mount: the server merges the walker's
+    /// trajectory into the map as it does any other robot's.
+    pub fn keyframe(&mut self, t_s: f64, tracked: Vec<TrackedKeypoint>) -> Option<KeyframeCapture> {
+        let odom = self.ekf.odom_pose();
+        let odom_from_camera = odom.odom_from_body * self.body_from_camera;
+        if !self.keyframes.as_mut()?.offer(&odom_from_camera) {
+            return None;
+        }
+        let index = self.keyframes_taken;
+        self.keyframes_taken += 1;
+        self.last_keyframe = Some(odom_from_camera);
+        Some(KeyframeCapture {
+            index,
+            stamp_secs: t_s,
+            odom_from_camera,
+            covariance: protocol::convert::covariance_to_wire(&camera_covariance(
+                &odom.covariance,
+                &(odom.odom_from_body.rotation * self.body_from_camera.translation.vector),
+            )),
+            tracked,
+        })
+    }
+
+    /// Keyframes taken so far and the newest one's pose (for the stream's end marker).
+    pub fn keyframes_taken(&self) -> (u64, Option<Isometry3<f64>>) {
+        (self.keyframes_taken, self.last_keyframe)
+    }
+
     /// The walker's pose: continuous in the odometry frame, and in the map frame once a
     /// localization has tied the two together.
     pub fn estimate(&self) -> Option<PoseEstimate> {
@@ -341,4 +383,14 @@ fn pose_sigmas(pose: &vision::PoseEstimate) -> (f64, f64) {
         position.trace().max(0.0).sqrt(),
         pose.covariance[(2, 2)].max(0.0).sqrt(),
     )
+}
+
+/// A body pose covariance over (position, rotation vector), both in the odometry frame,
+/// moved to a point `lever` (odometry-frame offset) away on the same rigid body:
+/// `δp' = δp − [lever]× δθ`.
+fn camera_covariance(body: &Matrix6<f64>, lever: &nalgebra::Vector3<f64>) -> Matrix6<f64> {
+    let mut j = Matrix6::identity();
+    j.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&-lever.cross_matrix());
+    j * body * j.transpose()
 }

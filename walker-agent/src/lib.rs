@@ -47,14 +47,17 @@ pub fn finish(
     let mut report = walker.report(scenario, &truth, run.wall_time_s);
     report.mapping = mapping;
     report.walker.batches_fetched = run.batches_fetched;
-    let patches = StreamSummary {
-        messages: run.patches.messages,
-        bytes: run.patches.bytes,
-        resends: run.patches.resends,
+    let summary = |stats: &link::StreamStats| StreamSummary {
+        messages: stats.messages,
+        bytes: stats.bytes,
+        resends: stats.resends,
     };
     report
         .network
-        .insert("walker/terrain_patch".into(), patches);
+        .insert("walker/terrain_patch".into(), summary(&run.patches));
+    report
+        .network
+        .insert("walker/keyframes".into(), summary(&run.keyframes));
     report.network.extend(network);
     if let Some(out) = out {
         let drone_trajectory = scenario

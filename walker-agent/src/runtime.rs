@@ -12,7 +12,7 @@ use link::{
     Clock, FeedOptions, ReliableSender, SenderOptions, StreamKeys, StreamStats, TelemetryPublisher,
     follow_batches,
 };
-use protocol::{RobotId, StreamKind, TeamId, TerrainPatch, WalkerTelemetry};
+use protocol::{Keyframe, RobotId, StreamKind, TeamId, TerrainPatch, WalkerTelemetry};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 use tracing::{error, info, warn};
@@ -35,6 +35,7 @@ pub struct WalkerRun {
     pub walker: Walker,
     pub wall_time_s: f64,
     pub patches: link::StreamStats,
+    pub keyframes: link::StreamStats,
     pub batches_fetched: u32,
 }
 
@@ -61,14 +62,31 @@ pub async fn run(
         },
     )
     .await?;
-    let keys = StreamKeys {
+    let keys = |stream| StreamKeys {
         team: config.team.clone(),
         robot: config.robot.clone(),
-        stream: StreamKind::TerrainPatch,
+        stream,
     };
-    let patches = PatchUplink::spawn(
-        ReliableSender::<TerrainPatch>::new(&session, keys, SenderOptions::default()).await?,
-        Duration::from_secs(5),
+    let flush = Duration::from_secs(5);
+    let patches = Uplink::spawn(
+        "laser patch",
+        ReliableSender::<TerrainPatch>::new(
+            &session,
+            keys(StreamKind::TerrainPatch),
+            SenderOptions::default(),
+        )
+        .await?,
+        flush,
+    );
+    let keyframes = Uplink::spawn(
+        "keyframe",
+        ReliableSender::<Keyframe>::new(
+            &session,
+            keys(StreamKind::Keyframes),
+            SenderOptions::default(),
+        )
+        .await?,
+        flush,
     );
     let telemetry = TelemetryPublisher::<WalkerTelemetry>::new(
         &session,
@@ -97,6 +115,11 @@ pub async fn run(
                 patches.send(patch).await;
             }
         }
+        while keyframes.has_room()
+            && let Some(keyframe) = walker.next_keyframe(&config.robot)
+        {
+            keyframes.send(keyframe).await;
+        }
         if now >= next_telemetry_s {
             next_telemetry_s = now + 0.2;
             if let Some(message) = walker.telemetry(&config.robot)
@@ -122,45 +145,57 @@ pub async fn run(
     if let Some(patch) = walker.laser_patch(&config.robot) {
         patches.send(patch).await;
     }
+    while let Some(keyframe) = walker.next_keyframe(&config.robot) {
+        keyframes.send(keyframe).await;
+    }
+    if let Some(marker) = walker.final_keyframe(&config.robot) {
+        keyframes.send(marker).await;
+    }
     Ok(WalkerRun {
         wall_time_s: started.elapsed().as_secs_f64(),
         patches: patches.finish().await,
+        keyframes: keyframes.finish().await,
         batches_fetched: feed.fetched(),
         walker,
     })
 }
 
-/// Sends laser patches from a task of its own, so the loop never waits on the link.
-struct PatchUplink {
-    queue: mpsc::Sender<TerrainPatch>,
+/// Sends one stream's messages from a task of its own, so the loop never waits on the
+/// link: the walker hands a message over only when the uplink has room for it.
+struct Uplink<T> {
+    name: &'static str,
+    queue: mpsc::Sender<T>,
     task: JoinHandle<StreamStats>,
 }
 
-impl PatchUplink {
-    /// `flush_timeout`: how long the last patches may wait for acknowledgements.
-    fn spawn(sender: ReliableSender<TerrainPatch>, flush_timeout: Duration) -> Self {
-        // One patch in hand: the next is cut only once this one is with the sender.
-        let (queue, mut patches) = mpsc::channel::<TerrainPatch>(1);
+impl<T> Uplink<T>
+where
+    T: protocol::Sequenced + protocol::WireMessage + Send + 'static,
+{
+    /// `flush_timeout`: how long the last messages may wait for acknowledgements.
+    fn spawn(name: &'static str, sender: ReliableSender<T>, flush_timeout: Duration) -> Self {
+        // One message in hand: the next is cut only once this one is with the sender.
+        let (queue, mut messages) = mpsc::channel::<T>(1);
         let task = tokio::spawn(async move {
-            while let Some(patch) = patches.recv().await {
-                if let Err(e) = sender.send(patch).await {
-                    error!("laser patch not sent: {e}");
+            while let Some(message) = messages.recv().await {
+                if let Err(e) = sender.send(message).await {
+                    error!("{name} not sent: {e}");
                 }
             }
             sender.flush(flush_timeout).await;
             sender.stats()
         });
-        Self { queue, task }
+        Self { name, queue, task }
     }
 
     fn has_room(&self) -> bool {
         self.queue.capacity() > 0
     }
 
-    /// Hands `patch` over, waiting only if the previous one is still queued.
-    async fn send(&self, patch: TerrainPatch) {
-        if self.queue.send(patch).await.is_err() {
-            error!("laser patch uplink stopped: patch dropped");
+    /// Hands `message` over, waiting only if the previous one is still queued.
+    async fn send(&self, message: T) {
+        if self.queue.send(message).await.is_err() {
+            error!("{} uplink stopped: message dropped", self.name);
         }
     }
 
@@ -169,7 +204,7 @@ impl PatchUplink {
     async fn finish(self) -> StreamStats {
         drop(self.queue);
         self.task.await.unwrap_or_else(|e| {
-            error!("laser patch uplink failed: {e}");
+            error!("{} uplink failed: {e}", self.name);
             StreamStats::default()
         })
     }

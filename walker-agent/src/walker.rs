@@ -65,6 +65,8 @@ pub struct Walker {
     batches_received: u32,
     elevation_at_start: Option<terrain::Grid<f32>>,
     start: Point2<f64>,
+    /// Keyframes taken and not yet handed to the uplink, oldest first.
+    unsent_keyframes: std::collections::VecDeque<protocol::KeyframeCapture>,
 }
 
 impl Walker {
@@ -97,6 +99,7 @@ impl Walker {
             batches_received: 0,
             elevation_at_start: None,
             start: Point2::from(scenario.walker.start_xy_m),
+            unsent_keyframes: Default::default(),
             body,
             estimator,
             pose_score: PoseScore::default(),
@@ -153,6 +156,28 @@ impl Walker {
             geometry: protocol::convert::geometry_to_wire(&geometry),
             cells: protocol::convert::cells_to_wire(&geometry, &cells),
         })
+    }
+
+    /// The oldest keyframe not yet sent, as `robot`'s keyframe message.
+    pub fn next_keyframe(&mut self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
+        let capture = self.unsent_keyframes.pop_front()?;
+        Some(protocol::Keyframe::from_capture(
+            robot.clone(),
+            self.body.camera(),
+            &capture,
+        ))
+    }
+
+    /// The marker that ends `robot`'s keyframe stream, when it sent any.
+    pub fn final_keyframe(&self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
+        let (taken, last) = self.estimator.keyframes_taken();
+        Some(protocol::Keyframe::final_marker(
+            robot.clone(),
+            self.body.camera(),
+            taken,
+            self.now_s,
+            &last?,
+        ))
     }
 
     /// The pose telemetry message of this walker, once it knows where it is in the map.
@@ -309,10 +334,17 @@ impl Walker {
             return;
         }
         self.next_camera_s = self.now_s + self.config.camera_period_s;
-        let keypoints = self.body.camera_keypoints(&mut self.rng);
+        let tracked = self.body.camera_frame(&mut self.rng);
+        let keypoints: Vec<vision::Keypoint> = tracked
+            .iter()
+            .map(vision::TrackedKeypoint::keypoint)
+            .collect();
         let record = self.estimator.on_camera_frame(self.now_s, &keypoints);
         self.pose_score
             .on_localization(&record, &self.body.map_from_body());
+        if let Some(capture) = self.estimator.keyframe(self.now_s, tracked) {
+            self.unsent_keyframes.push_back(capture);
+        }
     }
 
     /// Keeps the follower's path on the map when a localization moved `map_from_odom`:

@@ -67,28 +67,15 @@ fn drive(stand_s: f64, waypoints: &[(f64, f64)]) -> (f64, f64) {
     while next < waypoints.len() {
         assert!(t < stand_s + 120.0, "the driver did not arrive");
         t += h;
-        let pose = body.map_from_body();
+        let position = body.position();
         let (wx, wy) = waypoints[next];
-        let (dx, dy) = (wx - pose.translation.x, wy - pose.translation.y);
-        if dx.hypot(dy) < 0.1 {
+        if (wx - position.x).hypot(wy - position.y) < 0.1 {
             next += 1;
         }
-        let heading_error = (dy.atan2(dx) - pose.rotation.euler_angles().2 + std::f64::consts::PI)
-            .rem_euclid(std::f64::consts::TAU)
-            - std::f64::consts::PI;
-        let walking = t > stand_s;
-        let command = navigation::VelocityCommand {
-            vx_mps: if walking && heading_error.abs() < 0.5 {
-                0.35
-            } else {
-                0.0
-            },
-            vy_mps: 0.0,
-            yaw_rate_radps: if walking {
-                (1.5 * heading_error).clamp(-0.6, 0.6)
-            } else {
-                0.0
-            },
+        let command = if t > stand_s {
+            body.command_towards([wx, wy], 0.35)
+        } else {
+            navigation::VelocityCommand::default()
         };
         let outcome = body.step(command, h);
         assert!(

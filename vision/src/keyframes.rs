@@ -1,8 +1,29 @@
-//! Keyframe selection on the drone's odometry: a new keyframe when the camera has moved
-//! or turned enough since the last one, so the map-server gets parallax for triangulation
-//! without a keyframe per frame.
+//! Keyframes from a camera's front end: a new keyframe when the camera has moved or turned
+//! enough on the robot's odometry since the last one, so the map-server gets parallax for
+//! triangulation without a keyframe per frame. Both robots send them.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point2};
+
+use crate::{Descriptor, Keypoint};
+
+/// A keypoint with the id of the track it belongs to (a KLT or descriptor front end's
+/// output): the same landmark seen in consecutive frames keeps its id.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackedKeypoint {
+    pub pixel: Point2<f64>,
+    pub descriptor: Descriptor,
+    pub track_id: u64,
+}
+
+impl TrackedKeypoint {
+    /// The keypoint without its track, as localization takes it.
+    pub fn keypoint(&self) -> Keypoint {
+        Keypoint {
+            pixel: self.pixel,
+            descriptor: self.descriptor,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeyframePolicy {
@@ -10,19 +31,28 @@ pub struct KeyframePolicy {
     pub min_rotation_rad: f64,
 }
 
-impl Default for KeyframePolicy {
-    /// About a fifth of the 3.5 m flight altitude, so consecutive keyframes overlap by
-    /// far more than half an image and still give a few degrees of parallax.
-    fn default() -> Self {
+impl KeyframePolicy {
+    /// About a fifth of a 3.5 m flight altitude, so consecutive keyframes overlap by far
+    /// more than half an image and still give a few degrees of parallax.
+    pub fn aerial() -> Self {
         Self {
             min_distance_m: 0.6,
+            min_rotation_rad: 15f64.to_radians(),
+        }
+    }
+
+    /// A walker's camera half a metre up sees the ground one to four metres ahead: a
+    /// third of a metre of walking gives those points a few degrees of parallax.
+    pub fn ground() -> Self {
+        Self {
+            min_distance_m: 0.35,
             min_rotation_rad: 15f64.to_radians(),
         }
     }
 }
 
 /// Remembers the last keyframe's odometry pose.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct KeyframeSelector {
     policy: KeyframePolicy,
     last: Option<Isometry3<f64>>,
@@ -54,7 +84,7 @@ mod tests {
 
     #[test]
     fn keyframes_follow_distance_and_rotation() {
-        let mut selector = KeyframeSelector::new(KeyframePolicy::default());
+        let mut selector = KeyframeSelector::new(KeyframePolicy::aerial());
         let at = |x: f64, yaw_deg: f64| {
             Isometry3::from_parts(
                 Translation3::new(x, 0.0, 3.0),
