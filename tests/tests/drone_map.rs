@@ -249,12 +249,11 @@ fn the_walkers_keyframes_merge_into_the_drones_map() {
         .expect("adjusted keyframes");
     let scenario = sim::Scenario::builtin("scaffold", 1).expect("scenario");
     let mut body = SimulatedWalker::new(&scenario, &WalkerConfig::default()).expect("walker");
-    let mut estimator = OnboardEstimator::new(
-        EstimatorConfig::default(),
-        *body.camera(),
-        body.camera_mount(),
-        0.0,
-    );
+    let config = EstimatorConfig {
+        keyframes: Some(vision::KeyframePolicy::ground()),
+        ..EstimatorConfig::default()
+    };
+    let mut estimator = OnboardEstimator::new(config, *body.camera(), body.camera_mount(), 0.0);
     let robot = RobotId::new("walker1".to_owned()).expect("robot id");
     let waypoints = [[6.95, 4.3], [6.95, 1.2], [7.5, 0.8]];
     let mut rng = ChaCha8Rng::seed_from_u64(3);

@@ -47,7 +47,10 @@ pub struct EstimatorConfig {
     /// that far off.
     pub max_position_sigma_m: f64,
     pub max_yaw_sigma_rad: f64,
-    /// When a camera frame becomes a keyframe for the map-server (`None`: none sent).
+    /// When a camera frame becomes a keyframe for the map-server (`None`: none sent, the
+    /// default for now: on the 40 m rubble field the rounds the walker's keyframes start
+    /// re-anchor the whole elevation map mid-walk, and a walker was seen to stand at its
+    /// start replanning without a path until the time limit).
     pub keyframes: Option<KeyframePolicy>,
 }
 
@@ -70,7 +73,7 @@ impl Default for EstimatorConfig {
             max_tilt_disagreement_rad: 3f64.to_radians(),
             max_position_sigma_m: 0.15,
             max_yaw_sigma_rad: 1.5f64.to_radians(),
-            keyframes: Some(KeyframePolicy::ground()),
+            keyframes: None,
         }
     }
 }

@@ -158,8 +158,13 @@ impl Walker {
         })
     }
 
-    /// The oldest keyframe not yet sent, as `robot`'s keyframe message.
+    /// The oldest keyframe not yet sent, as `robot`'s keyframe message. Keyframes wait
+    /// until the walker has localized in the served map: that map exists only once the
+    /// drone's trajectory founded it, so the walker's can never found it instead (the
+    /// server's first trajectory defines the map frame, and a walker standing at its start
+    /// in concurrent mode was once first).
     pub fn next_keyframe(&mut self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
+        self.estimator.estimate()?;
         let capture = self.unsent_keyframes.pop_front()?;
         Some(protocol::Keyframe::from_capture(
             robot.clone(),
@@ -170,6 +175,7 @@ impl Walker {
 
     /// The marker that ends `robot`'s keyframe stream, when it sent any.
     pub fn final_keyframe(&self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
+        self.estimator.estimate()?;
         let (taken, last) = self.estimator.keyframes_taken();
         Some(protocol::Keyframe::final_marker(
             robot.clone(),
