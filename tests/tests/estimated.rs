@@ -123,10 +123,11 @@ async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_sequential() {
 }
 
 /// Five seeds while the drone is still mapping: the walker localizes in a map whose drift
-/// the drone has not yet closed (1.6–8.6 cm measured). Seeds 1–5 succeeded in all 21 runs
-/// measured (16 with the walker's keyframes on, two sweeps of them two at a time, and 5
-/// without); over seeds 1–50 with the walker's keyframes on, 60 of 61 runs succeeded: seed 49
-/// stalls at the deck's end, where the walker's laser and the drone's depth place the
+/// the drone has not yet closed (1.6–8.6 cm measured). Seeds 1–5 succeeded in all 26 runs
+/// measured (16 with the walker's keyframes on, two sweeps of them two at a time, and 10
+/// without); over seeds 1–50 with the walker's keyframes on, 60 of 63 runs succeeded:
+/// seed 29 once, before the walker was kept from founding the map, and seed 49 both times:
+/// it stalls at the deck's end, where the walker's laser and the drone's depth place the
 /// edges a few cm apart and the narrowed passage fails every plan.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_concurrent() {
