@@ -47,10 +47,10 @@ pub struct EstimatorConfig {
     /// that far off.
     pub max_position_sigma_m: f64,
     pub max_yaw_sigma_rad: f64,
-    /// When a camera frame becomes a keyframe for the map-server (`None`: none sent, the
-    /// default for now: on the 40 m rubble field the rounds the walker's keyframes start
-    /// re-anchor the whole elevation map mid-walk, and a walker was seen to stand at its
-    /// start replanning without a path until the time limit).
+    /// When a camera frame becomes a keyframe for the map-server (`None`, the default:
+    /// none sent). Off by default because on the 40 m rubble field the rounds they start
+    /// re-anchor the whole elevation map mid-walk, and a walker then stood at its start
+    /// replanning without a path until the time limit (README, known gap).
     pub keyframes: Option<KeyframePolicy>,
 }
 
@@ -278,6 +278,11 @@ impl OnboardEstimator {
         })
     }
 
+    /// True once a localization has tied the odometry frame to the map.
+    pub fn is_localized(&self) -> bool {
+        self.alignment.map_from_odom().is_some()
+    }
+
     /// Keyframes taken so far and the newest one's pose (for the stream's end marker).
     pub fn keyframes_taken(&self) -> (u64, Option<Isometry3<f64>>) {
         (self.keyframes_taken, self.last_keyframe)
@@ -301,7 +306,7 @@ impl OnboardEstimator {
     }
 
     fn fuse(&mut self, map_pose: &MapPose) -> Option<&'static str> {
-        let initialized = self.alignment.map_from_odom().is_some();
+        let initialized = self.is_localized();
         if initialized && !self.config.localization_enabled {
             return None;
         }

@@ -68,26 +68,15 @@ pub async fn run(
         stream,
     };
     let flush = Duration::from_secs(5);
-    let patches = Uplink::spawn(
+    let patches = Uplink::<TerrainPatch>::open(
+        &session,
+        keys(StreamKind::TerrainPatch),
         "laser patch",
-        ReliableSender::<TerrainPatch>::new(
-            &session,
-            keys(StreamKind::TerrainPatch),
-            SenderOptions::default(),
-        )
-        .await?,
         flush,
-    );
-    let keyframes = Uplink::spawn(
-        "keyframe",
-        ReliableSender::<Keyframe>::new(
-            &session,
-            keys(StreamKind::Keyframes),
-            SenderOptions::default(),
-        )
-        .await?,
-        flush,
-    );
+    )
+    .await?;
+    let keyframes =
+        Uplink::<Keyframe>::open(&session, keys(StreamKind::Keyframes), "keyframe", flush).await?;
     let telemetry = TelemetryPublisher::<WalkerTelemetry>::new(
         &session,
         protocol::keys::robot_stream(&config.team, &config.robot, StreamKind::Telemetry),
@@ -172,6 +161,17 @@ impl<T> Uplink<T>
 where
     T: protocol::Sequenced + protocol::WireMessage + Send + 'static,
 {
+    /// Declares the stream's reliable sender and starts its task.
+    async fn open(
+        session: &Session,
+        keys: StreamKeys,
+        name: &'static str,
+        flush_timeout: Duration,
+    ) -> anyhow::Result<Self> {
+        let sender = ReliableSender::<T>::new(session, keys, SenderOptions::default()).await?;
+        Ok(Self::spawn(name, sender, flush_timeout))
+    }
+
     /// `flush_timeout`: how long the last messages may wait for acknowledgements.
     fn spawn(name: &'static str, sender: ReliableSender<T>, flush_timeout: Duration) -> Self {
         // One message in hand: the next is cut only once this one is with the sender.

@@ -164,7 +164,9 @@ impl Walker {
     /// server's first trajectory defines the map frame, and a walker standing at its start
     /// in concurrent mode was once first).
     pub fn next_keyframe(&mut self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
-        self.estimator.estimate()?;
+        if !self.estimator.is_localized() {
+            return None;
+        }
         let capture = self.unsent_keyframes.pop_front()?;
         Some(protocol::Keyframe::from_capture(
             robot.clone(),
@@ -175,7 +177,9 @@ impl Walker {
 
     /// The marker that ends `robot`'s keyframe stream, when it sent any.
     pub fn final_keyframe(&self, robot: &protocol::RobotId) -> Option<protocol::Keyframe> {
-        self.estimator.estimate()?;
+        if !self.estimator.is_localized() {
+            return None;
+        }
         let (taken, last) = self.estimator.keyframes_taken();
         Some(protocol::Keyframe::final_marker(
             robot.clone(),
