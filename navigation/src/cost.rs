@@ -23,7 +23,7 @@ use std::ops::Add;
 
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
-use terrain::grid::{Grid, GridGeometry};
+use terrain::grid::{CellRect, Grid, GridGeometry};
 use thiserror::Error;
 
 use crate::footprint::FootprintIndex;
@@ -129,6 +129,17 @@ impl TraversabilityCost {
             ),
             params,
         })
+    }
+
+    /// Follows a change of the grid inside `changed` (see [`FootprintIndex::refresh`]):
+    /// a planner that keeps its cost across control steps pays only for what changed.
+    pub fn refresh(&mut self, traversability: &Grid<f32>, changed: CellRect) {
+        self.index.refresh(
+            traversability,
+            changed,
+            self.params.unknown_traversability,
+            self.params.min_traversability,
+        );
     }
 
     pub fn params(&self) -> &TraversabilityParams {

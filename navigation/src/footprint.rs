@@ -13,7 +13,7 @@
 use std::ops::ControlFlow;
 
 use nalgebra::Point2;
-use terrain::grid::{Grid, GridGeometry, segment_distance_squared};
+use terrain::grid::{CellRect, Grid, GridGeometry, segment_distance_squared};
 
 /// Number of cells and summed traversability inside a capsule that has no blocked cell.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,25 +37,53 @@ impl FootprintIndex {
     /// clamped to [0, 1]; a cell is blocked when its effective value is `<= min_traversability`.
     pub fn new(grid: &Grid<f32>, unknown_traversability: f32, min_traversability: f32) -> Self {
         let geometry = *grid.geometry();
-        let stride = geometry.cols as usize + 1;
-        let mut blocked_prefix = Vec::with_capacity(geometry.rows as usize * stride);
-        let mut traversability_prefix = Vec::with_capacity(geometry.rows as usize * stride);
-        for row in grid.as_slice().chunks_exact(geometry.cols.max(1) as usize) {
-            let (mut blocked, mut sum) = (0u32, 0.0f64);
-            blocked_prefix.push(0);
-            traversability_prefix.push(0.0);
-            for &value in row {
+        let len = geometry.rows as usize * (geometry.cols as usize + 1);
+        let mut index = Self {
+            geometry,
+            blocked_prefix: vec![0; len],
+            traversability_prefix: vec![0.0; len],
+        };
+        index.refresh(
+            grid,
+            geometry.bounds(),
+            unknown_traversability,
+            min_traversability,
+        );
+        index
+    }
+
+    /// Rebuilds the sums of the rows that `changed` spans, from its first column on, so
+    /// a map that changes in a small area costs O(changed rows × cols), not O(cells).
+    /// `grid` must have this index's geometry; otherwise the index is rebuilt whole.
+    pub fn refresh(
+        &mut self,
+        grid: &Grid<f32>,
+        changed: CellRect,
+        unknown_traversability: f32,
+        min_traversability: f32,
+    ) {
+        if *grid.geometry() != self.geometry {
+            *self = Self::new(grid, unknown_traversability, min_traversability);
+            return;
+        }
+        let cols = self.geometry.cols as usize;
+        let stride = cols + 1;
+        let first_col = (changed.min.col as usize).min(cols);
+        let rows = changed.min.row.min(self.geometry.rows)..changed.max.row.min(self.geometry.rows);
+        for row in rows {
+            let offset = row as usize * stride;
+            let values = &grid.as_slice()[row as usize * cols..][..cols];
+            let (mut blocked, mut sum) = (
+                self.blocked_prefix[offset + first_col],
+                self.traversability_prefix[offset + first_col],
+            );
+            for (col, &value) in values.iter().enumerate().skip(first_col) {
                 let effective = effective_traversability(value, unknown_traversability);
                 blocked += u32::from(effective <= min_traversability);
                 sum += f64::from(effective);
-                blocked_prefix.push(blocked);
-                traversability_prefix.push(sum);
+                self.blocked_prefix[offset + col + 1] = blocked;
+                self.traversability_prefix[offset + col + 1] = sum;
             }
-        }
-        Self {
-            geometry,
-            blocked_prefix,
-            traversability_prefix,
         }
     }
 
@@ -232,6 +260,7 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+    use terrain::CellIndex;
 
     fn random_grid(rng: &mut ChaCha8Rng) -> Grid<f32> {
         let res = rng.random_range(0.03..0.1);
@@ -306,6 +335,40 @@ mod tests {
         }
         // Both outcomes must be exercised for the comparison to mean anything.
         assert!(free > 300 && blocked > 300, "free {free} blocked {blocked}");
+    }
+
+    /// A refreshed index answers every query as one built from scratch on the new grid.
+    #[test]
+    fn refreshing_the_changed_rows_equals_a_rebuild() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..20 {
+            let mut grid = random_grid(&mut rng);
+            let mut index = FootprintIndex::new(&grid, 0.1, 0.05);
+            let g = *grid.geometry();
+            let min = CellIndex::new(rng.random_range(0..g.cols), rng.random_range(0..g.rows));
+            let max = CellIndex::new(
+                rng.random_range(min.col + 1..=g.cols),
+                rng.random_range(min.row + 1..=g.rows),
+            );
+            let changed = CellRect { min, max };
+            for cell in changed.iter() {
+                grid[cell] = if rng.random_bool(0.1) {
+                    0.0
+                } else {
+                    rng.random_range(0.2..1.0)
+                };
+            }
+            index.refresh(&grid, changed, 0.1, 0.05);
+            let rebuilt = FootprintIndex::new(&grid, 0.1, 0.05);
+            assert_eq!(index.blocked_prefix, rebuilt.blocked_prefix);
+            for (a, b) in index
+                .traversability_prefix
+                .iter()
+                .zip(&rebuilt.traversability_prefix)
+            {
+                assert!((a - b).abs() < 1e-9);
+            }
+        }
     }
 
     #[test]

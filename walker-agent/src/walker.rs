@@ -4,7 +4,7 @@
 //! the whole loop can be driven by a test.
 
 use nalgebra::{Isometry2, Isometry3, Point2};
-use navigation::{FollowStatus, PathFollower, VelocityCommand};
+use navigation::{FollowStatus, PathFollower, TraversabilityCost, VelocityCommand};
 use protocol::MapBatch;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -53,6 +53,9 @@ pub struct Walker {
     path_map_from_odom: Option<Isometry2<f64>>,
     terrain: LocalTerrain,
     navigator: Navigator,
+    /// The planner's cost over `terrain`'s planning layer, refreshed where it changed:
+    /// built anew each control step it was most of the walker's CPU on a 40 m map.
+    planning_cost: Option<TraversabilityCost>,
     follower: PathFollower,
     recorder: Recorder,
     phase: Phase,
@@ -87,6 +90,7 @@ impl Walker {
                 config.hidden_step_radius_m,
             ),
             navigator: Navigator::new(config.navigator, goal),
+            planning_cost: None,
             follower: PathFollower::new(config.follower),
             recorder: Recorder::new(scenario, config.seed),
             phase: Phase::WaitingForMap,
@@ -428,14 +432,20 @@ impl Walker {
         self.follow_map_corrections(estimate);
         let robot = estimate.position_in_map();
         let changed = self.terrain.take_changed_rect();
-        let Some(cost) = planning_cost(
-            self.terrain.planning_layer(),
-            self.config.navigator.footprint,
-        ) else {
+        match &mut self.planning_cost {
+            Some(cost) => cost.refresh(self.terrain.planning_layer(), changed),
+            None => {
+                self.planning_cost = planning_cost(
+                    self.terrain.planning_layer(),
+                    self.config.navigator.footprint,
+                )
+            }
+        }
+        let Some(cost) = &self.planning_cost else {
             return (VelocityCommand::default(), FollowStatus::NoPath);
         };
-        if self.navigator.is_due(self.now_s, changed, &cost) {
-            let decision = self.navigator.plan(self.now_s, robot, &cost);
+        if self.navigator.is_due(self.now_s, changed, cost) {
+            let decision = self.navigator.plan(self.now_s, robot, cost);
             tracing::debug!(
                 t_s = self.now_s,
                 ?decision,
