@@ -11,6 +11,7 @@ async fn estimated(seed: u64, mode: Mode) -> MissionReport {
 }
 
 async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
+    tandem::log_to_stderr();
     let opts = MissionOptions {
         scenario: scenario.into(),
         seed,
@@ -154,6 +155,7 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
 /// The controls' mission: scaffold seed 1, sequential, on estimates, with localization
 /// and pruning as given.
 async fn control(localization: bool, prune: bool) -> MissionReport {
+    tandem::log_to_stderr();
     let opts = MissionOptions {
         scenario: "scaffold".into(),
         seed: 1,

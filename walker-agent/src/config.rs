@@ -52,6 +52,10 @@ pub struct WalkerConfig {
     pub success_radius_m: f64,
     /// Walking time after which the mission counts as failed.
     pub time_limit_s: f64,
+    /// Time after the walker's start in which it must have its map (all of it, in
+    /// sequential mode) and a first localization; past it the mission has failed. A
+    /// walker that cannot start reports so, it does not wait for ever.
+    pub start_wait_limit_s: f64,
     pub patch_period_s: f64,
     /// Radius around an unknown cell in which known heights reveal a hidden step.
     pub hidden_step_radius_m: f64,
@@ -76,6 +80,7 @@ impl Default for WalkerConfig {
             max_map_age_s: 0.5,
             success_radius_m: 0.3,
             time_limit_s: 400.0,
+            start_wait_limit_s: 900.0,
             patch_period_s: 0.5,
             hidden_step_radius_m: 0.36,
             traversability: TraversabilityParams::default(),

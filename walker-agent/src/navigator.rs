@@ -36,8 +36,12 @@ pub struct NavigatorConfig {
     /// How far from the goal to aim instead while the goal itself reads as blocked (a
     /// noisy or half-mapped neighbourhood); the walker keeps replanning for the goal.
     pub goal_search_radius_m: f64,
-    /// Wait after a failed planning round before the next one.
+    /// Wait after a failed planning round before the next one; it doubles with each
+    /// failure in a row up to `max_retry_after_failure_s`. A round that finds no path
+    /// searches the whole map (the grid search is complete), so a walker that stays cut
+    /// off must not repeat it at the first wait's rate.
     pub retry_after_failure_s: f64,
+    pub max_retry_after_failure_s: f64,
     /// A stand-in this close to a goal that reads as blocked counts as the goal: the
     /// footprint's margin to an obstacle beside the goal, seen through a pose estimate
     /// a few centimetres off, must not keep the walker from ever arriving.
@@ -59,6 +63,7 @@ impl Default for NavigatorConfig {
             start_search_radius_m: 0.25,
             goal_search_radius_m: 0.6,
             retry_after_failure_s: 0.5,
+            max_retry_after_failure_s: 8.0,
             arrival_radius_m: 0.15,
         }
     }
@@ -82,6 +87,7 @@ pub struct Navigator {
     path_in_map: Vec<Point2<f64>>,
     last_plan_s: Option<f64>,
     last_failure_s: Option<f64>,
+    failures_in_a_row: u32,
     /// Whether the current path ends at the goal (or a stand-in within the arrival radius).
     aims_at_goal: bool,
     rounds: u64,
@@ -96,6 +102,7 @@ impl Navigator {
             path_in_map: Vec::new(),
             last_plan_s: None,
             last_failure_s: None,
+            failures_in_a_row: 0,
             aims_at_goal: false,
             rounds: 0,
             replans: 0,
@@ -120,7 +127,7 @@ impl Navigator {
     pub fn is_due(&self, now_s: f64, changed: CellRect, cost: &TraversabilityCost) -> bool {
         if self
             .last_failure_s
-            .is_some_and(|t| now_s - t < self.config.retry_after_failure_s)
+            .is_some_and(|t| now_s - t < self.retry_wait_s())
         {
             return false;
         }
@@ -174,6 +181,7 @@ impl Navigator {
                     .is_some_and(|end| (end - self.goal).norm() <= self.config.arrival_radius_m);
                 self.path_in_map = path;
                 self.last_failure_s = None;
+                self.failures_in_a_row = 0;
                 PlanDecision::Adopted {
                     cost: new_cost,
                     changed,
@@ -183,9 +191,17 @@ impl Navigator {
             (Err(status), None) => {
                 self.path_in_map.clear();
                 self.last_failure_s = Some(now_s);
+                self.failures_in_a_row += 1;
                 PlanDecision::NoPath(status)
             }
         }
+    }
+
+    /// How long to wait after the latest failure (see `retry_after_failure_s`).
+    fn retry_wait_s(&self) -> f64 {
+        let doublings = self.failures_in_a_row.saturating_sub(1).min(16);
+        (self.config.retry_after_failure_s * f64::from(1u32 << doublings))
+            .min(self.config.max_retry_after_failure_s)
     }
 
     /// The current path from the robot on, with passed poses trimmed (90° rule).
@@ -285,4 +301,55 @@ pub fn planning_cost(
     footprint: FootprintParams,
 ) -> Option<TraversabilityCost> {
     TraversabilityCost::new(traversability, footprint).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use terrain::{CellIndex, GridGeometry};
+
+    /// A 4 m square at 5 cm with a wall across it at x = 2 m, or without.
+    fn square(walled: bool) -> Grid<f32> {
+        let geometry = GridGeometry::covering(Point2::new(0.0, 0.0), Point2::new(4.0, 4.0), 0.05);
+        let mut grid = Grid::filled(geometry, 1.0f32);
+        if walled {
+            for row in 0..geometry.rows {
+                grid[CellIndex::new(40, row)] = 0.0;
+            }
+        }
+        grid
+    }
+
+    /// Counts the planning rounds over `seconds` at the 100 Hz control rate.
+    fn rounds_over(nav: &mut Navigator, cost: &TraversabilityCost, t0: f64, seconds: f64) -> u32 {
+        let robot = Point2::new(0.5, 2.0);
+        let mut rounds = 0;
+        for k in 0..(seconds * 100.0) as u32 {
+            let now = t0 + f64::from(k) * 0.01;
+            if nav.is_due(now, CellRect::EMPTY, cost) {
+                rounds += 1;
+                nav.plan(now, robot, cost);
+            }
+        }
+        rounds
+    }
+
+    #[test]
+    fn a_walker_cut_off_from_its_goal_retries_less_and_less_often() {
+        let config = NavigatorConfig {
+            iterations: 500,
+            ..NavigatorConfig::default()
+        };
+        let mut nav = Navigator::new(config, Point2::new(3.5, 2.0));
+        let walled = TraversabilityCost::new(&square(true), config.footprint).unwrap();
+        // Waits 0.5, 1, 2, 4, then 8 s: rounds at 0, 0.5, 1.5, 3.5, 7.5, 15.5, … 55.5 s.
+        let rounds = rounds_over(&mut nav, &walled, 0.0, 60.0);
+        assert_eq!(rounds, 11, "rounds in 60 s");
+        assert!(nav.path_in_map().is_empty());
+        // The wall goes: a path is found within one longest wait.
+        let open = TraversabilityCost::new(&square(false), config.footprint).unwrap();
+        rounds_over(&mut nav, &open, 60.0, config.max_retry_after_failure_s);
+        assert!(nav.aims_at_goal(), "no path after the wall went");
+        assert_eq!(nav.failures_in_a_row, 0);
+    }
 }

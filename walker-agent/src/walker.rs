@@ -61,6 +61,8 @@ pub struct Walker {
     phase: Phase,
     now_s: f64,
     walking_since_s: Option<f64>,
+    /// When the walker's clock started: the start of its wait for map and localization.
+    clock_started_s: f64,
     last_laser_s: f64,
     next_laser_s: f64,
     rng: ChaCha8Rng,
@@ -95,6 +97,7 @@ impl Walker {
             recorder: Recorder::new(scenario, config.seed),
             phase: Phase::WaitingForMap,
             now_s: 0.0,
+            clock_started_s: 0.0,
             walking_since_s: None,
             last_laser_s: f64::NEG_INFINITY,
             next_laser_s: 0.0,
@@ -136,6 +139,7 @@ impl Walker {
     /// Sets the walker's time to the clock's when it comes up (a late start in a team).
     pub fn start_clock_at(&mut self, now_s: f64) {
         self.now_s = now_s;
+        self.clock_started_s = now_s;
         self.next_laser_s = now_s;
         self.next_camera_s = now_s;
         self.estimator = OnboardEstimator::new(
@@ -254,6 +258,9 @@ impl Walker {
         if self.phase == Phase::WaitingForMap {
             if !self.may_start() {
                 self.move_body(VelocityCommand::default(), t0, dt);
+                if self.now_s - self.clock_started_s > self.config.start_wait_limit_s {
+                    self.give_up_starting();
+                }
                 return;
             }
             self.phase = Phase::Walking;
@@ -304,6 +311,22 @@ impl Walker {
             crate::config::Mode::Sequential => self.map_complete,
         };
         map && self.estimate().is_some()
+    }
+
+    /// The start wait has run out: the mission has failed, and the log says on what.
+    fn give_up_starting(&mut self) {
+        let why = format!(
+            "map {}, localized {}",
+            if self.map_complete {
+                "complete"
+            } else {
+                "incomplete"
+            },
+            self.estimate().is_some()
+        );
+        tracing::warn!(batches = self.batches_received, why, "walker never started");
+        self.recorder.event(self.now_s, "never_started", Some(why));
+        self.finish(Outcome::TimedOut);
     }
 
     /// The body walks one control period under `command` while the estimator runs at
@@ -603,4 +626,31 @@ fn ground_truth_covariance() -> [f64; 36] {
         };
     }
     covariance
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// In sequential mode with no map arriving, the walker waits out its start limit and
+    /// then ends the mission as timed out instead of waiting for ever.
+    #[test]
+    fn a_walker_without_a_map_gives_up_at_its_start_limit() {
+        let scenario = sim::Scenario::resolve("scaffold", 1).unwrap();
+        let config = WalkerConfig {
+            mode: crate::config::Mode::Sequential,
+            start_wait_limit_s: 1.0,
+            ..WalkerConfig::default()
+        };
+        let mut walker = Walker::new(config, &scenario).unwrap();
+        walker.start_clock_at(100.0);
+        while walker.now_s() < 100.95 {
+            walker.step();
+        }
+        assert_eq!(walker.phase(), Phase::WaitingForMap);
+        while walker.now_s() < 101.05 {
+            walker.step();
+        }
+        assert_eq!(walker.phase(), Phase::Finished(Outcome::TimedOut));
+    }
 }
