@@ -3,7 +3,7 @@
 //! prunes, and the served (pruned) landmarks' delta goes out in the next map batch.
 //! Depth frames are re-anchored to their keyframe's optimized pose.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 use mapping::optimize::{OptimizeConfig, optimize};
 use mapping::{LandmarkChanges, LandmarkMap, MapConfig, PruneConfig};
@@ -56,12 +56,41 @@ pub struct LandmarkDelta {
     pub corrections: Vec<TrajectoryCorrection>,
 }
 
+impl LandmarkDelta {
+    /// This delta and then `later` as one (a walker removes a batch's `removed` before
+    /// it adds its `landmarks`, and a later correction of a robot replaces an earlier).
+    pub fn followed_by(self, later: LandmarkDelta) -> LandmarkDelta {
+        let dropped: BTreeSet<u64> = later.removed.iter().copied().collect();
+        let mut landmarks: BTreeMap<u64, LandmarkWire> = self
+            .landmarks
+            .into_iter()
+            .filter(|l| !dropped.contains(&l.id))
+            .map(|l| (l.id, l))
+            .collect();
+        landmarks.extend(later.landmarks.into_iter().map(|l| (l.id, l)));
+        let removed: BTreeSet<u64> = self.removed.into_iter().chain(dropped).collect();
+        let mut corrections: Vec<TrajectoryCorrection> = self
+            .corrections
+            .into_iter()
+            .filter(|c| later.corrections.iter().all(|l| l.robot != c.robot))
+            .collect();
+        corrections.extend(later.corrections);
+        LandmarkDelta {
+            landmarks: landmarks.into_values().collect(),
+            removed: removed.into_iter().collect(),
+            corrections,
+        }
+    }
+}
+
 pub struct TeamLandmarks {
     config: BackendConfig,
     map: Option<LandmarkMap>,
     pending: Vec<mapping::Keyframe>,
     finished: BTreeSet<String>,
     summary: MappingSummary,
+    /// The delta of a rebuild after a restart, for the next round to send.
+    unsent: Option<LandmarkDelta>,
 }
 
 impl TeamLandmarks {
@@ -72,6 +101,7 @@ impl TeamLandmarks {
             pending: Vec::new(),
             finished: BTreeSet::new(),
             summary: MappingSummary::default(),
+            unsent: None,
         }
     }
 
@@ -104,9 +134,48 @@ impl TeamLandmarks {
                 .any(|k| self.finished.contains(&k.robot.0))
     }
 
-    /// Runs one round of the back end when due; returns the served map's delta.
+    /// Rebuilds the back end after a restart from every keyframe accepted before it, in
+    /// one round. The delta it holds for the next batch takes a walker's copy of the
+    /// served map from what the stored batches served (`served_before`) to the rebuilt
+    /// map: the rebuilt landmarks under their new ids, and the old ids removed.
+    pub fn restore(&mut self, keyframes: &[Keyframe], served_before: &BTreeSet<u64>) {
+        for keyframe in keyframes {
+            self.ingest(keyframe);
+        }
+        let Some(mut delta) = self.round() else {
+            return;
+        };
+        let rebuilt: BTreeSet<u64> = delta.landmarks.iter().map(|l| l.id).collect();
+        let removed: BTreeSet<u64> = delta
+            .removed
+            .iter()
+            .chain(served_before.difference(&rebuilt))
+            .copied()
+            .collect();
+        delta.removed = removed.into_iter().collect();
+        info!(
+            keyframes = keyframes.len(),
+            landmarks = rebuilt.len(),
+            replaced = served_before.len(),
+            "landmark back end rebuilt from the database"
+        );
+        self.unsent = Some(delta);
+    }
+
+    /// Runs one round of the back end when due; returns the served map's delta (with a
+    /// restart's rebuild, while it has not gone out yet).
     pub fn run_round(&mut self) -> Option<LandmarkDelta> {
-        if !self.round_due() {
+        let restored = self.unsent.take();
+        let fresh = if self.round_due() { self.round() } else { None };
+        match (restored, fresh) {
+            (Some(restored), Some(fresh)) => Some(restored.followed_by(fresh)),
+            (restored, fresh) => restored.or(fresh),
+        }
+    }
+
+    /// Triangulates, merges, adjusts and prunes what is pending.
+    fn round(&mut self) -> Option<LandmarkDelta> {
+        if self.pending.is_empty() {
             return None;
         }
         let map = self.map.as_mut()?;

@@ -35,6 +35,8 @@ pub struct ServerSummary {
     pub inputs_replayed: u64,
     /// Inputs accepted before a restart and received again (resent): not fused twice.
     pub inputs_repeated: u64,
+    /// Keyframes the landmark back end was rebuilt from at start (after a restart).
+    pub keyframes_restored: u64,
     pub keyframe_bytes: u64,
     pub mapping: MappingSummary,
 }
@@ -56,7 +58,10 @@ pub async fn run(
     let mut landmarks = TeamLandmarks::new(config.backend);
     terrain.restore(&store.all());
     let mut done_drones: BTreeSet<RobotId> = BTreeSet::new();
-    let mut summary = ServerSummary::default();
+    let mut summary = ServerSummary {
+        keyframes_restored: restore_landmarks(&store, &mut landmarks)?,
+        ..ServerSummary::default()
+    };
     replay_pending(
         &store,
         &mut terrain,
@@ -69,6 +74,7 @@ pub async fn run(
         info!(
             batches = store.len(),
             inputs = summary.inputs_replayed,
+            keyframes = summary.keyframes_restored,
             "restored the map from the database"
         );
     }
@@ -239,6 +245,34 @@ fn fuse_patch(terrain: &mut TeamTerrain, patch: &TerrainPatch, summary: &mut Ser
         summary.patches_rejected += 1;
         warn!(robot = patch.robot.as_str(), "laser patch refused: {e}");
     }
+}
+
+/// Rebuilds the landmark back end from every keyframe stored before a restart (see
+/// [`TeamLandmarks::restore`]); returns how many there were.
+pub fn restore_landmarks(store: &BatchStore, landmarks: &mut TeamLandmarks) -> anyhow::Result<u64> {
+    let keyframes: Vec<Keyframe> = store
+        .keyframes()
+        .context("reading stored keyframes")?
+        .iter()
+        .map(|input| input.decode())
+        .collect::<Result<_, _>>()
+        .context("a stored keyframe")?;
+    if !keyframes.is_empty() {
+        landmarks.restore(&keyframes, &served_landmarks(&store.all()));
+    }
+    Ok(keyframes.len() as u64)
+}
+
+/// The landmark ids a walker holds after applying `batches` in order.
+fn served_landmarks(batches: &[protocol::MapBatch]) -> BTreeSet<u64> {
+    let mut served = BTreeSet::new();
+    for batch in batches {
+        for id in &batch.removed_landmarks {
+            served.remove(id);
+        }
+        served.extend(batch.landmarks.iter().map(|l| l.id));
+    }
+    served
 }
 
 /// Fuses the inputs accepted before a restart that no stored batch covers yet, so what

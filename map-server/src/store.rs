@@ -19,6 +19,10 @@ use thiserror::Error;
 const BATCHES: TableDefinition<u64, &[u8]> = TableDefinition::new("map_batches");
 /// Accepted inputs not yet covered by a batch, in acceptance order: stream name, message.
 const PENDING_INPUTS: TableDefinition<u64, (&str, &[u8])> = TableDefinition::new("pending_inputs");
+/// Every accepted keyframe, in acceptance order, for the life of the map: the landmark
+/// back end's whole input. A batch holds only the landmarks served, not the observations
+/// bundle adjustment needs, so a restarted server rebuilds its back end from these.
+const KEYFRAMES: TableDefinition<u64, &[u8]> = TableDefinition::new("keyframes");
 /// Every accepted input: (stream name, robot, seq).
 const ACCEPTED: TableDefinition<(&str, &str, u64), ()> = TableDefinition::new("accepted_inputs");
 
@@ -66,6 +70,7 @@ impl BatchStore {
         txn.open_table(BATCHES).map_err(db_error)?;
         txn.open_table(PENDING_INPUTS).map_err(db_error)?;
         txn.open_table(ACCEPTED).map_err(db_error)?;
+        txn.open_table(KEYFRAMES).map_err(db_error)?;
         txn.commit().map_err(db_error)?;
         let mut batches = Vec::new();
         let txn = db.begin_read().map_err(db_error)?;
@@ -141,15 +146,16 @@ impl BatchStore {
     }
 }
 
-/// An input accepted before the latest batch was cut, to be fused again after a restart.
+/// An input kept in the database: one accepted after the latest batch was cut, to be
+/// fused again after a restart, or a keyframe.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PendingInput {
+pub struct StoredInput {
     pub stream: StreamKind,
     /// The message as encoded on the wire (`protocol::encode`).
     pub bytes: Vec<u8>,
 }
 
-impl PendingInput {
+impl StoredInput {
     /// Decodes the stored message (validated like any wire input).
     pub fn decode<M: WireMessage>(&self) -> Result<M, protocol::DecodeError> {
         protocol::decode(&self.bytes)
@@ -179,21 +185,30 @@ impl BatchStore {
             if accepted.insert(key, ()).map_err(db_error)?.is_some() {
                 return Ok(false);
             }
-            let mut pending = txn.open_table(PENDING_INPUTS).map_err(db_error)?;
-            let next = match pending.last().map_err(db_error)? {
-                Some((index, _)) => index.value() + 1,
-                None => 0,
-            };
-            pending
-                .insert(next, (stream.as_str(), bytes.as_slice()))
-                .map_err(db_error)?;
+            if stream == StreamKind::Keyframes {
+                let mut keyframes = txn.open_table(KEYFRAMES).map_err(db_error)?;
+                let next = match keyframes.last().map_err(db_error)? {
+                    Some((index, _)) => index.value() + 1,
+                    None => 0,
+                };
+                keyframes.insert(next, bytes.as_slice()).map_err(db_error)?;
+            } else {
+                let mut pending = txn.open_table(PENDING_INPUTS).map_err(db_error)?;
+                let next = match pending.last().map_err(db_error)? {
+                    Some((index, _)) => index.value() + 1,
+                    None => 0,
+                };
+                pending
+                    .insert(next, (stream.as_str(), bytes.as_slice()))
+                    .map_err(db_error)?;
+            }
         }
         txn.commit().map_err(db_error)?;
         Ok(true)
     }
 
     /// Inputs accepted since the latest batch, in the order they were accepted.
-    pub fn pending_inputs(&self) -> Result<Vec<PendingInput>, StoreError> {
+    pub fn pending_inputs(&self) -> Result<Vec<StoredInput>, StoreError> {
         let Some(db) = &self.db else {
             return Ok(Vec::new());
         };
@@ -208,12 +223,32 @@ impl BatchStore {
                     index: index.value(),
                     stream: name.to_owned(),
                 })?;
-            inputs.push(PendingInput {
+            inputs.push(StoredInput {
                 stream,
                 bytes: bytes.to_vec(),
             });
         }
         Ok(inputs)
+    }
+
+    /// Every keyframe ever accepted, in the order accepted (empty in memory): what the
+    /// landmark back end is rebuilt from after a restart.
+    pub fn keyframes(&self) -> Result<Vec<StoredInput>, StoreError> {
+        let Some(db) = &self.db else {
+            return Ok(Vec::new());
+        };
+        let txn = db.begin_read().map_err(db_error)?;
+        let table = txn.open_table(KEYFRAMES).map_err(db_error)?;
+        table
+            .iter()
+            .map_err(db_error)?
+            .map(|entry| {
+                entry.map_err(db_error).map(|(_, bytes)| StoredInput {
+                    stream: StreamKind::Keyframes,
+                    bytes: bytes.value().to_vec(),
+                })
+            })
+            .collect()
     }
 
     /// Sequence numbers of `robot`'s `stream` ever accepted (from the file; empty in

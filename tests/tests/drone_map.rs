@@ -329,3 +329,106 @@ fn the_walkers_keyframes_merge_into_the_drones_map() {
         "the walker bent the drone's map: {drone_only:.4} -> {after:.4} m"
     );
 }
+
+/// A map-server killed halfway through the drone's flight comes back on its database with
+/// the landmark map rebuilt from the stored keyframes. A walker that kept its copy of the
+/// served map across the restart, applying every batch, ends with exactly the landmarks
+/// the server serves (the rebuild removes the ids served before it), and the map is as
+/// good as one that never restarted.
+#[test]
+fn a_restarted_server_rebuilds_its_landmark_map_from_the_database() {
+    use map_server::fusion::TeamTerrain;
+    use map_server::store::BatchStore;
+    use protocol::StreamKind;
+
+    let scenario = sim::Scenario::builtin("scaffold", 1).expect("builtin scenario");
+    let config = DroneConfig {
+        seed: 1,
+        poses: PoseSource::Estimated,
+        ..DroneConfig::default()
+    };
+    let robot = RobotId::new("drone1".to_owned()).expect("robot id");
+    let mut drone = Drone::new(robot, &scenario, config).expect("drone");
+    let mut keyframes = Vec::new();
+    let mut now = 0.0;
+    while !drone.flight_done() {
+        while let Some(frame) = drone.next_frame(now) {
+            keyframes.extend(frame.keyframe);
+        }
+        now += drone.frame_period_s();
+    }
+    keyframes.push(drone.final_keyframe());
+    // The uplink numbers the stream; here the test is the uplink.
+    for (i, keyframe) in keyframes.iter_mut().enumerate() {
+        keyframe.seq = protocol::Seq(i as u64);
+    }
+
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let path = dir.path().join("map.redb");
+    let mut served: BTreeMap<u64, LandmarkWire> = BTreeMap::new();
+    let mut apply = |batch: &protocol::MapBatch| {
+        for id in &batch.removed_landmarks {
+            served.remove(id);
+        }
+        served.extend(batch.landmarks.iter().map(|l| (l.id, *l)));
+    };
+    let halfway = keyframes.len() / 2;
+    let mut restored = 0;
+    let mut server = None;
+    for (i, keyframe) in keyframes.iter().enumerate() {
+        if i == halfway {
+            server = None; // killed: everything in memory is gone
+        }
+        let (store, terrain, backend) = server.get_or_insert_with(|| {
+            let store = BatchStore::open(&path).expect("database");
+            let mut terrain = TeamTerrain::new(scenario.map_geometry());
+            terrain.restore(&store.all());
+            let mut backend = TeamLandmarks::new(BackendConfig::default());
+            restored = map_server::server::restore_landmarks(&store, &mut backend)
+                .expect("landmarks restored");
+            (store, terrain, backend)
+        });
+        assert!(
+            store
+                .accept_input(StreamKind::Keyframes, keyframe)
+                .expect("stored")
+        );
+        backend.ingest(keyframe);
+        if let Some(batch) = backend
+            .run_round()
+            .and_then(|delta| terrain.cut_batch(i as f64, delta))
+        {
+            store.append(batch.clone()).expect("batch stored");
+            apply(&batch);
+        }
+    }
+    let (_, _, backend) = server.expect("a server ran");
+    let summary = backend.summary();
+    assert_eq!(restored as usize, halfway, "keyframes restored");
+    assert_eq!(
+        served.len() as u64,
+        summary.landmarks_served,
+        "the walker's copy of the map is not the server's"
+    );
+    let report = tandem::grade_mapping(summary, drone.keyframe_truth());
+    let uninterrupted = map_the_flight("scaffold", 1).report;
+    let (after, reference) = (
+        report.drone_ate_after_ba_m.expect("adjusted keyframes"),
+        uninterrupted
+            .drone_ate_after_ba_m
+            .expect("adjusted keyframes"),
+    );
+    eprintln!(
+        "restarted: ATE {after:.4} m, {} landmarks served; uninterrupted: ATE {reference:.4} m, {} served",
+        summary.landmarks_served, uninterrupted.landmarks_served
+    );
+    assert!(
+        after < reference + 0.01,
+        "ATE {after:.3} m after the restart against {reference:.3} m"
+    );
+    let ratio = summary.landmarks_served as f64 / uninterrupted.landmarks_served as f64;
+    assert!(
+        (0.8..1.25).contains(&ratio),
+        "served {ratio:.2}× the uninterrupted map"
+    );
+}
