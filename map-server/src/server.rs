@@ -1,6 +1,7 @@
 //! The map-server's loop: take depth batches and laser patches off their acknowledged
 //! streams, fuse them, cut a terrain batch every period, persist and publish it, and
-//! answer requests for batches a walker missed.
+//! answer requests for batches a walker missed. Keyframes go to the landmark back end,
+//! whose rounds run in the loop; a batch carries what the latest round changed.
 
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -67,7 +68,6 @@ pub async fn run(
         &mut terrain,
         &mut landmarks,
         &mut done_drones,
-        &config,
         &mut summary,
     )?;
     if !store.is_empty() || summary.inputs_replayed > 0 {
@@ -116,7 +116,6 @@ pub async fn run(
         terrain: &mut terrain,
         landmarks: &mut landmarks,
         done_drones: &mut done_drones,
-        config: &config,
         summary: &mut summary,
     };
     loop {
@@ -126,13 +125,17 @@ pub async fn run(
             Some(received) = patches.recv() => team.patch(&received.message)?,
             Some(received) = keyframes.recv() => team.keyframe(&received.message)?,
             _ = ticker.tick() => {
-                let delta = tokio::task::block_in_place(|| team.landmarks.run_round());
-                if delta.is_some() {
-                    let landmarks = &*team.landmarks;
-                    let moved = team.terrain.reanchor(|batch| landmarks.depth_pose(batch));
-                    info!(cells = moved, "elevation re-anchored to the adjusted keyframes");
+                if let Some(round) = team.landmarks.start_round() {
+                    let outcome = tokio::task::block_in_place(|| round.run());
+                    team.finish_round(outcome);
                 }
-                if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
+                if team.done_drones.len() >= config.drones_expected
+                    && team.landmarks.has_adjusted(team.done_drones)
+                {
+                    team.terrain.mark_complete();
+                }
+                let delta = team.landmarks.take_delta().unwrap_or_default();
+                if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta) {
                     store.append(batch.clone()).context("persisting a terrain batch")?;
                     team.summary.batches_published += 1;
                     info!(batch = batch.batch.0, cells = batch.cells.len(), landmarks = batch.landmarks.len(), complete = batch.complete, "map batch published");
@@ -168,11 +171,21 @@ struct Team<'a> {
     terrain: &'a mut TeamTerrain,
     landmarks: &'a mut TeamLandmarks,
     done_drones: &'a mut BTreeSet<RobotId>,
-    config: &'a ServerConfig,
     summary: &'a mut ServerSummary,
 }
 
 impl Team<'_> {
+    /// Takes a finished round's map and re-anchors the elevation to its keyframes.
+    fn finish_round(&mut self, outcome: crate::landmarks::RoundOutcome) {
+        self.landmarks.finish_round(outcome);
+        let landmarks = &*self.landmarks;
+        let moved = self.terrain.reanchor(|batch| landmarks.depth_pose(batch));
+        info!(
+            cells = moved,
+            "elevation re-anchored to the adjusted keyframes"
+        );
+    }
+
     fn depth(&mut self, batch: &DepthBatch) -> anyhow::Result<()> {
         if self
             .store
@@ -183,7 +196,6 @@ impl Team<'_> {
                 self.terrain,
                 self.landmarks,
                 self.done_drones,
-                self.config,
                 batch,
                 self.summary,
             );
@@ -224,7 +236,6 @@ fn fuse_depth(
     terrain: &mut TeamTerrain,
     landmarks: &TeamLandmarks,
     done_drones: &mut BTreeSet<RobotId>,
-    config: &ServerConfig,
     batch: &DepthBatch,
     summary: &mut ServerSummary,
 ) {
@@ -233,9 +244,6 @@ fn fuse_depth(
     terrain.ingest_depth(batch, landmarks.depth_pose(batch));
     if batch.flight_complete && done_drones.insert(batch.robot.clone()) {
         info!(robot = batch.robot.as_str(), "drone finished its flight");
-        if done_drones.len() >= config.drones_expected {
-            terrain.mark_complete();
-        }
     }
 }
 
@@ -282,14 +290,13 @@ fn replay_pending(
     terrain: &mut TeamTerrain,
     landmarks: &mut TeamLandmarks,
     done_drones: &mut BTreeSet<RobotId>,
-    config: &ServerConfig,
     summary: &mut ServerSummary,
 ) -> anyhow::Result<()> {
     for input in store.pending_inputs().context("reading pending inputs")? {
         match input.stream {
             StreamKind::Depth => {
                 let batch: DepthBatch = input.decode().context("a stored depth batch")?;
-                fuse_depth(terrain, landmarks, done_drones, config, &batch, summary);
+                fuse_depth(terrain, landmarks, done_drones, &batch, summary);
             }
             StreamKind::Keyframes => {
                 let keyframe: Keyframe = input.decode().context("a stored keyframe")?;

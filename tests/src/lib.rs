@@ -34,6 +34,9 @@ pub struct MissionOptions {
     pub localization: bool,
     /// The map-server serves the pruned landmark map.
     pub prune: bool,
+    /// The walker sends keyframes of its own once localized (off by default: see
+    /// `EstimatorConfig::keyframes`).
+    pub walker_keyframes: bool,
 }
 
 impl Default for MissionOptions {
@@ -50,6 +53,7 @@ impl Default for MissionOptions {
             poses: PoseSource::GroundTruth,
             localization: true,
             prune: true,
+            walker_keyframes: false,
         }
     }
 }
@@ -80,6 +84,9 @@ fn walker_config(opts: &MissionOptions) -> WalkerConfig {
     };
     walker.navigator.planner = opts.planner;
     walker.estimator.localization_enabled = opts.localization;
+    walker.estimator.keyframes = opts
+        .walker_keyframes
+        .then(vision::keyframes::KeyframePolicy::ground);
     walker
 }
 
@@ -322,6 +329,8 @@ pub fn program_args(
                 opts.poses.as_str(),
                 "--localization",
                 on_off(opts.localization),
+                "--keyframes",
+                on_off(opts.walker_keyframes),
             ]
             .map(String::from),
         );

@@ -47,6 +47,9 @@ struct Args {
     /// Fuse map poses after the first (off: a control, IMU and legs alone).
     #[arg(long, value_enum, default_value_t = OnOff::On)]
     localization: OnOff,
+    /// Send keyframes of its own once localized, for the server to merge into the map.
+    #[arg(long, value_enum, default_value_t = OnOff::Off)]
+    keyframes: OnOff,
 }
 
 #[derive(Debug, Subcommand)]
@@ -93,6 +96,8 @@ async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
     };
     walker.navigator.planner = args.planner;
     walker.estimator.localization_enabled = args.localization == OnOff::On;
+    walker.estimator.keyframes =
+        (args.keyframes == OnOff::On).then(vision::keyframes::KeyframePolicy::ground);
     let config = walker_agent::WalkerRunConfig {
         team: args.team.team_id()?,
         robot: protocol::RobotId::new(args.robot.clone())?,

@@ -48,6 +48,10 @@ struct Args {
     /// `off` is a control: the map-server serves every landmark.
     #[arg(long, value_enum, default_value_t = OnOff::On)]
     prune: OnOff,
+    /// `on`: the walker sends keyframes of its own once localized, merged into the
+    /// drone's map (off by default: on rubble their rounds stalled a walker).
+    #[arg(long = "walker-keyframes", value_enum, default_value_t = OnOff::Off)]
+    walker_keyframes: OnOff,
 }
 
 fn main() -> ExitCode {
@@ -65,6 +69,7 @@ fn main() -> ExitCode {
         poses: args.poses,
         localization: args.localization == OnOff::On,
         prune: args.prune == OnOff::On,
+        walker_keyframes: args.walker_keyframes == OnOff::On,
     };
     if args.processes {
         return run_processes(&opts);
