@@ -44,7 +44,9 @@ pub struct NavigatorConfig {
     pub max_retry_after_failure_s: f64,
     /// A stand-in this close to a goal that reads as blocked counts as the goal: the
     /// footprint's margin to an obstacle beside the goal, seen through a pose estimate
-    /// a few centimetres off, must not keep the walker from ever arriving.
+    /// a few centimetres off, must not keep the walker from ever arriving. At 0.15 m a
+    /// rubble walker stood on a stand-in 0.18 m off (one more 5 cm search ring) until
+    /// its time limit; 0.2 m leaves 0.1 m of the 0.3 m success radius for pose error.
     pub arrival_radius_m: f64,
 }
 
@@ -64,7 +66,7 @@ impl Default for NavigatorConfig {
             goal_search_radius_m: 0.6,
             retry_after_failure_s: 0.5,
             max_retry_after_failure_s: 8.0,
-            arrival_radius_m: 0.15,
+            arrival_radius_m: 0.2,
         }
     }
 }
