@@ -85,13 +85,15 @@ impl TeamArgs {
     }
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default `info`, zenoh's own chatter at `warn`).
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`, zenoh's own chatter at `warn`),
+/// in colour only on a terminal (a test runner's or a file's copy stays plain text).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
     });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_writer(std::io::stderr)
         .try_init();
 }

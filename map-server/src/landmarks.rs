@@ -5,8 +5,8 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use mapping::optimize::{OptimizeConfig, OptimizeReport, optimize};
-use mapping::{AddReport, LandmarkChanges, LandmarkMap, MapConfig, PruneConfig};
+use mapping::optimize::{OptimizeConfig, optimize};
+use mapping::{LandmarkChanges, LandmarkMap, MapConfig, PruneConfig};
 use nalgebra::{Isometry3, Point2};
 use protocol::{DepthBatch, Keyframe, LandmarkWire, TrajectoryCorrection};
 use serde::Serialize;
@@ -89,44 +89,8 @@ pub struct TeamLandmarks {
     pending: Vec<mapping::Keyframe>,
     finished: BTreeSet<String>,
     summary: MappingSummary,
-    /// A round is out (see [`TeamLandmarks::start_round`]).
-    running: bool,
-    /// What finished rounds changed in the served map since the last batch took it.
-    unsent: Option<LandmarkDelta>,
-}
-
-/// One round of the back end, apart from the server's state: a copy of the map and the
-/// keyframes it adds. Run on a thread beside the server's loop, it let inputs keep
-/// flowing, but depth fused meanwhile on poses the round had not yet adjusted left cells
-/// that re-anchoring cannot take back (a published cell stays), and on a loaded machine
-/// the rubble map filled with false steps; the server runs it in its loop for now.
-pub struct Round {
-    map: LandmarkMap,
-    keyframes: Vec<mapping::Keyframe>,
-    config: BackendConfig,
-}
-
-/// What a [`Round`] did, for [`TeamLandmarks::finish_round`].
-pub struct RoundOutcome {
-    map: LandmarkMap,
-    added: AddReport,
-    adjusted: Option<OptimizeReport>,
-    delta: LandmarkDelta,
-}
-
-impl Round {
-    /// Triangulates, merges, adjusts and prunes: seconds on a large map.
-    pub fn run(mut self) -> RoundOutcome {
-        let added = self.map.add_keyframes(self.keyframes);
-        let adjusted = optimize(&mut self.map, &self.config.optimize);
-        let delta = to_wire(self.map.take_changes(self.config.prune.as_ref()));
-        RoundOutcome {
-            map: self.map,
-            added,
-            adjusted,
-            delta,
-        }
-    }
+    /// A restart's rebuild, for the next round to send with its own delta.
+    restored: Option<LandmarkDelta>,
 }
 
 impl TeamLandmarks {
@@ -137,8 +101,7 @@ impl TeamLandmarks {
             pending: Vec::new(),
             finished: BTreeSet::new(),
             summary: MappingSummary::default(),
-            running: false,
-            unsent: None,
+            restored: None,
         }
     }
 
@@ -171,95 +134,32 @@ impl TeamLandmarks {
                 .any(|k| self.finished.contains(&k.robot.0))
     }
 
-    /// Whether the back end has adjusted everything `robots` sent: no round out, none
-    /// due, and none of their keyframes waiting (a robot's final marker may still be on
-    /// its way). A map is complete for a sequential walker only then: before, the end
-    /// of the flight's depth sits on drifted odometry poses, and a walker that started
-    /// on it had planned through the noise they make.
+    /// Whether the back end has adjusted everything `robots` sent: no round due and
+    /// none of their keyframes waiting (a robot's final marker may still be on its
+    /// way). A map is complete for a sequential walker only then: before, the end of
+    /// the flight's depth sits on drifted odometry poses, and a walker that started on
+    /// it planned through the noise they make.
     pub fn has_adjusted(&self, robots: &BTreeSet<protocol::RobotId>) -> bool {
-        !self.running
-            && !self.round_due()
+        !self.round_due()
             && !self
                 .pending
                 .iter()
                 .any(|k| robots.iter().any(|r| r.as_str() == k.robot.0))
     }
 
-    /// The next round when one is due and none is out. The map serves depth poses as it
-    /// was until [`TeamLandmarks::finish_round`] takes the adjusted one.
-    pub fn start_round(&mut self) -> Option<Round> {
-        if self.round_due() {
-            self.take_round()
-        } else {
-            None
-        }
-    }
-
-    fn take_round(&mut self) -> Option<Round> {
-        if self.running || self.pending.is_empty() {
-            return None;
-        }
-        let map = self.map.clone()?;
-        self.running = true;
-        Some(Round {
-            map,
-            keyframes: std::mem::take(&mut self.pending),
-            config: self.config,
-        })
-    }
-
-    /// Takes a round's map and records what it did; its delta waits for the next batch.
-    pub fn finish_round(&mut self, outcome: RoundOutcome) {
-        self.running = false;
-        for (robot, merged) in &outcome.added.merged {
-            let inliers = merged.inliers.len();
-            info!(robot = %robot, inliers, "trajectory merged into the map");
-            self.summary.merge_inliers.push((robot.0.clone(), inliers));
-        }
-        for (robot, refusal) in &outcome.added.refused {
-            warn!(robot = %robot, "merge refused: {refusal}");
-            self.summary.merges_refused += 1;
-        }
-        if let Some(report) = &outcome.adjusted {
-            self.summary
-                .ba_initial_rms_px
-                .get_or_insert(report.summary.initial_rms_px);
-            self.summary.ba_final_rms_px = Some(report.summary.final_rms_px);
-            info!(
-                keyframes = report.keyframes,
-                landmarks = report.landmarks,
-                initial_rms_px = format!("{:.3}", report.summary.initial_rms_px),
-                final_rms_px = format!("{:.3}", report.summary.final_rms_px),
-                "bundle adjustment"
-            );
-        }
-        self.summary.rounds += 1;
-        let map = outcome.map;
-        self.summary.landmarks_before_prune = map.landmarks().count() as u64;
-        self.summary.landmarks_served = match &self.config.prune {
-            Some(prune) => map.pruned_landmarks(prune).len() as u64,
-            None => self.summary.landmarks_before_prune,
-        };
-        self.summary.keyframe_positions = keyframe_positions(&map);
-        self.map = Some(map);
-        self.unsent = Some(match self.unsent.take() {
-            Some(earlier) => earlier.followed_by(outcome.delta),
-            None => outcome.delta,
-        });
-    }
-
-    /// The served map's change since the last call, for the next batch.
-    pub fn take_delta(&mut self) -> Option<LandmarkDelta> {
-        self.unsent.take()
-    }
-
-    /// A due round run in place, and the served map's change since the last call: the
-    /// back end without a server (tests, tools).
+    /// Runs one round of the back end when due (seconds on a large map); returns the
+    /// served map's delta, with a restart's rebuild while it has not gone out.
+    ///
+    /// The round runs in the caller's loop. Run beside the server's loop, it let inputs
+    /// keep flowing, but depth fused meanwhile on poses the round had not yet adjusted
+    /// left cells that re-anchoring cannot take back (a published cell stays), and on a
+    /// loaded machine the rubble map filled with false steps.
     pub fn run_round(&mut self) -> Option<LandmarkDelta> {
-        if let Some(round) = self.start_round() {
-            self.finish_round(round.run());
+        let fresh = if self.round_due() { self.round() } else { None };
+        match (self.restored.take(), fresh) {
+            (Some(restored), Some(fresh)) => Some(restored.followed_by(fresh)),
+            (restored, fresh) => restored.or(fresh),
         }
-        self.take_delta()
     }
 
     /// Rebuilds the back end after a restart from every keyframe accepted before it, in
@@ -270,11 +170,7 @@ impl TeamLandmarks {
         for keyframe in keyframes {
             self.ingest(keyframe);
         }
-        let Some(round) = self.take_round() else {
-            return;
-        };
-        self.finish_round(round.run());
-        let Some(delta) = self.unsent.as_mut() else {
+        let Some(mut delta) = self.round() else {
             return;
         };
         let rebuilt: BTreeSet<u64> = delta.landmarks.iter().map(|l| l.id).collect();
@@ -291,6 +187,47 @@ impl TeamLandmarks {
             replaced = served_before.len(),
             "landmark back end rebuilt from the database"
         );
+        self.restored = Some(delta);
+    }
+
+    /// Triangulates, merges, adjusts and prunes what is pending.
+    fn round(&mut self) -> Option<LandmarkDelta> {
+        if self.pending.is_empty() {
+            return None;
+        }
+        let map = self.map.as_mut()?;
+        let added = map.add_keyframes(std::mem::take(&mut self.pending));
+        for (robot, merged) in &added.merged {
+            let inliers = merged.inliers.len();
+            info!(robot = %robot, inliers, "trajectory merged into the map");
+            self.summary.merge_inliers.push((robot.0.clone(), inliers));
+        }
+        for (robot, refusal) in &added.refused {
+            warn!(robot = %robot, "merge refused: {refusal}");
+            self.summary.merges_refused += 1;
+        }
+        if let Some(report) = optimize(map, &self.config.optimize) {
+            self.summary
+                .ba_initial_rms_px
+                .get_or_insert(report.summary.initial_rms_px);
+            self.summary.ba_final_rms_px = Some(report.summary.final_rms_px);
+            info!(
+                keyframes = report.keyframes,
+                landmarks = report.landmarks,
+                initial_rms_px = format!("{:.3}", report.summary.initial_rms_px),
+                final_rms_px = format!("{:.3}", report.summary.final_rms_px),
+                "bundle adjustment"
+            );
+        }
+        self.summary.rounds += 1;
+        let changes = map.take_changes(self.config.prune.as_ref());
+        self.summary.landmarks_before_prune = map.landmarks().count() as u64;
+        self.summary.landmarks_served = match &self.config.prune {
+            Some(prune) => map.pruned_landmarks(prune).len() as u64,
+            None => self.summary.landmarks_before_prune,
+        };
+        self.summary.keyframe_positions = keyframe_positions(map);
+        Some(to_wire(changes))
     }
 
     /// Where a depth frame was taken in the map: its anchor keyframe's optimized pose

@@ -125,17 +125,18 @@ pub async fn run(
             Some(received) = patches.recv() => team.patch(&received.message)?,
             Some(received) = keyframes.recv() => team.keyframe(&received.message)?,
             _ = ticker.tick() => {
-                if let Some(round) = team.landmarks.start_round() {
-                    let outcome = tokio::task::block_in_place(|| round.run());
-                    team.finish_round(outcome);
+                let delta = tokio::task::block_in_place(|| team.landmarks.run_round());
+                if delta.is_some() {
+                    let landmarks = &*team.landmarks;
+                    let moved = team.terrain.reanchor(|batch| landmarks.depth_pose(batch));
+                    info!(cells = moved, "elevation re-anchored to the adjusted keyframes");
                 }
                 if team.done_drones.len() >= config.drones_expected
                     && team.landmarks.has_adjusted(team.done_drones)
                 {
                     team.terrain.mark_complete();
                 }
-                let delta = team.landmarks.take_delta().unwrap_or_default();
-                if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta) {
+                if let Some(batch) = team.terrain.cut_batch(clock.now_secs(), delta.unwrap_or_default()) {
                     store.append(batch.clone()).context("persisting a terrain batch")?;
                     team.summary.batches_published += 1;
                     info!(batch = batch.batch.0, cells = batch.cells.len(), landmarks = batch.landmarks.len(), complete = batch.complete, "map batch published");
@@ -175,17 +176,6 @@ struct Team<'a> {
 }
 
 impl Team<'_> {
-    /// Takes a finished round's map and re-anchors the elevation to its keyframes.
-    fn finish_round(&mut self, outcome: crate::landmarks::RoundOutcome) {
-        self.landmarks.finish_round(outcome);
-        let landmarks = &*self.landmarks;
-        let moved = self.terrain.reanchor(|batch| landmarks.depth_pose(batch));
-        info!(
-            cells = moved,
-            "elevation re-anchored to the adjusted keyframes"
-        );
-    }
-
     fn depth(&mut self, batch: &DepthBatch) -> anyhow::Result<()> {
         if self
             .store

@@ -90,19 +90,6 @@ fn walker_config(opts: &MissionOptions) -> WalkerConfig {
     walker
 }
 
-/// Logs the team's progress to stderr without colours. The test runner shows it when a
-/// test fails or is cancelled, so a mission that hangs says where it stood.
-pub fn log_to_stderr() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
-    });
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(false)
-        .with_writer(std::io::stderr)
-        .try_init();
-}
-
 /// Runs the three components as tasks of this process, three sessions over loopback TCP.
 pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, MissionError> {
     let scenario = sim::Scenario::resolve(&opts.scenario, opts.seed)?;

@@ -11,7 +11,8 @@ async fn estimated(seed: u64, mode: Mode) -> MissionReport {
 }
 
 async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
-    tandem::log_to_stderr();
+    // The runner shows this when a test fails or hangs: where the team stood.
+    link::cli::init_logging();
     let opts = MissionOptions {
         scenario: scenario.into(),
         seed,
@@ -155,7 +156,8 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
 /// The controls' mission: scaffold seed 1, sequential, on estimates, with localization
 /// and pruning as given.
 async fn control(localization: bool, prune: bool) -> MissionReport {
-    tandem::log_to_stderr();
+    // The runner shows this when a test fails or hangs: where the team stood.
+    link::cli::init_logging();
     let opts = MissionOptions {
         scenario: "scaffold".into(),
         seed: 1,
