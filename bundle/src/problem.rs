@@ -24,6 +24,8 @@ pub enum ProblemError {
     BadSigma(f64),
     #[error("observed pixel is not finite")]
     NonFinitePixel,
+    #[error("inverse depth must be finite and positive with a positive sigma, got {0} ± {1}")]
+    BadInverseDepth(f64, f64),
     #[error("prior information matrix must be symmetric positive definite")]
     BadInformation,
     #[error("a relative-pose prior needs two different poses, got {0} twice")]
@@ -45,6 +47,15 @@ pub(crate) struct Observation {
     pub point: usize,
     pub pixel: Vector2<f64>,
     pub inv_sigma: f64,
+    pub inverse_depth: Option<InverseDepthResidual>,
+}
+
+/// A measured inverse depth `1/z` of the point in the observing camera (stereo
+/// disparity over `f·b`), whitened by its standard deviation.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct InverseDepthResidual {
+    pub per_m: f64,
+    pub inv_sigma_m: f64,
 }
 
 /// Odometry prior on `a_from_b = T_a T_b^-1` (both `camera_from_world`).
@@ -130,6 +141,47 @@ impl<C: Projection> Problem<C> {
         pixel: Point2<f64>,
         sigma_px: f64,
     ) -> Result<(), ProblemError> {
+        self.push_observation(pose, point, pixel, sigma_px, None)
+    }
+
+    /// Adds a stereo observation: the pixel as [`Problem::add_observation`] and the
+    /// point's inverse depth in the camera (`1/z`, 1/m) with standard deviation
+    /// `sigma_per_m`. A calibrated baseline makes depth metric, so these residuals hold
+    /// the map's scale where the odometry priors alone let it drift.
+    pub fn add_stereo_observation(
+        &mut self,
+        pose: PoseId,
+        point: PointId,
+        pixel: Point2<f64>,
+        sigma_px: f64,
+        inverse_depth_per_m: f64,
+        sigma_per_m: f64,
+    ) -> Result<(), ProblemError> {
+        let usable = inverse_depth_per_m.is_finite()
+            && inverse_depth_per_m > 0.0
+            && sigma_per_m.is_finite()
+            && sigma_per_m > 0.0;
+        if !usable {
+            return Err(ProblemError::BadInverseDepth(
+                inverse_depth_per_m,
+                sigma_per_m,
+            ));
+        }
+        let depth = InverseDepthResidual {
+            per_m: inverse_depth_per_m,
+            inv_sigma_m: 1.0 / sigma_per_m,
+        };
+        self.push_observation(pose, point, pixel, sigma_px, Some(depth))
+    }
+
+    fn push_observation(
+        &mut self,
+        pose: PoseId,
+        point: PointId,
+        pixel: Point2<f64>,
+        sigma_px: f64,
+        inverse_depth: Option<InverseDepthResidual>,
+    ) -> Result<(), ProblemError> {
         self.check_pose(pose)?;
         if point.0 >= self.points.len() {
             return Err(ProblemError::UnknownPoint(point.0));
@@ -145,6 +197,7 @@ impl<C: Projection> Problem<C> {
             point: point.0,
             pixel: pixel.coords,
             inv_sigma: 1.0 / sigma_px,
+            inverse_depth,
         });
         Ok(())
     }

@@ -15,7 +15,7 @@ use tracing::debug;
 
 use crate::geometry::{adjoint, retract, rotation_matrix, skew, so3_left_jacobian_inv};
 use crate::loss::RobustLoss;
-use crate::problem::{PosePrior, Problem, RelativePrior};
+use crate::problem::{InverseDepthResidual, Observation, PosePrior, Problem, RelativePrior};
 use crate::projection::Projection;
 use crate::schur::{CB, CamMat, CamPt, CamVec, Normal, Reduced};
 
@@ -28,6 +28,10 @@ const MAX_LAMBDA: f64 = 1e16;
 pub struct SolverOptions {
     pub max_iterations: usize,
     pub loss: RobustLoss,
+    /// Loss of the stereo inverse-depth residuals. A wrong disparity lands tens of sigmas
+    /// off and mostly on the near side, so under a convex loss the few mismatches pull
+    /// every depth, and with them the map's scale, one way (0.1 to 0.25 % with Huber).
+    pub depth_loss: RobustLoss,
     /// Stop when an accepted step lowers the cost by less than this fraction.
     pub function_tolerance: f64,
     /// Stop when the largest gradient entry falls below this.
@@ -45,6 +49,7 @@ impl Default for SolverOptions {
         Self {
             max_iterations: 100,
             loss: RobustLoss::None,
+            depth_loss: RobustLoss::Cauchy { scale: 2.0 },
             function_tolerance: 1e-6,
             gradient_tolerance: 1e-10,
             parameter_tolerance: 1e-8,
@@ -320,6 +325,10 @@ impl<'a, C: Projection> Solver<'a, C> {
                     eval.cost += 0.5 * self.options.loss.evaluate(s).0;
                     eval.squared_px += e.norm_squared();
                     eval.valid += 1;
+                    if let Some(d) = &o.inverse_depth {
+                        let r = (1.0 / p.z - d.per_m) * d.inv_sigma_m;
+                        eval.cost += 0.5 * self.options.depth_loss.evaluate(r * r).0;
+                    }
                 }
                 None => eval.invalid += 1,
             }
@@ -379,6 +388,15 @@ impl<'a, C: Projection> Solver<'a, C> {
                 lin.gc[s] += jc_w * lr.residual;
                 lin.w[k] = jc_w * lr.d_point;
             }
+            if let Some(d) = &o.inverse_depth {
+                let ld = inverse_depth(
+                    &rotations[o.pose],
+                    &state.poses[o.pose].translation.vector,
+                    &x,
+                    d,
+                );
+                self.add_inverse_depth(&ld, o, k, &mut lin);
+            }
         }
         for prior in &problem.priors {
             self.linearize_prior(prior, &mut lin);
@@ -387,6 +405,27 @@ impl<'a, C: Projection> Solver<'a, C> {
             self.linearize_pose_prior(prior, &mut lin);
         }
         lin
+    }
+
+    /// Adds one inverse-depth residual to the normal equations of its observation `k`.
+    fn add_inverse_depth(
+        &self,
+        ld: &InverseDepth,
+        o: &Observation,
+        k: usize,
+        lin: &mut Linearization,
+    ) {
+        let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
+        lin.eval.cost += 0.5 * rho;
+        let jp_w = ld.d_point.transpose() * weight;
+        lin.v[o.point] += jp_w * ld.d_point;
+        lin.gp[o.point] += jp_w * ld.residual;
+        if let Some(s) = self.slot[o.pose] {
+            let jc_w = ld.d_camera.transpose() * weight;
+            lin.u[s] += jc_w * ld.d_camera;
+            lin.gc[s] += jc_w * ld.residual;
+            lin.w[k] += jc_w * ld.d_point;
+        }
     }
 
     fn linearize_pose_prior(&self, prior: &PosePrior, lin: &mut Linearization) {
@@ -554,6 +593,38 @@ pub(crate) fn reprojection<C: Projection>(
         d_camera,
         d_point: dp * rotation,
     })
+}
+
+/// Whitened inverse-depth residual `(1/z − measured)/σ` with its Jacobians in the camera
+/// block and in the point.
+pub(crate) struct InverseDepth {
+    pub residual: f64,
+    pub d_camera: SMatrix<f64, 1, CB>,
+    pub d_point: SMatrix<f64, 1, 3>,
+}
+
+#[inline]
+pub(crate) fn inverse_depth(
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    point: &Vector3<f64>,
+    measured: &InverseDepthResidual,
+) -> InverseDepth {
+    let p = rotation * point + translation;
+    // The pixel residual already refused points at or behind the camera.
+    let iz = 1.0 / p.z;
+    // d(1/z)/dP = (0, 0, -1/z²), whitened.
+    let dz = SMatrix::<f64, 1, 3>::new(0.0, 0.0, -iz * iz * measured.inv_sigma_m);
+    let mut d_camera = SMatrix::<f64, 1, CB>::zeros();
+    d_camera
+        .fixed_view_mut::<1, 3>(0, 0)
+        .copy_from(&(-dz * skew(&p)));
+    d_camera.fixed_view_mut::<1, 3>(0, 3).copy_from(&dz);
+    InverseDepth {
+        residual: (iz - measured.per_m) * measured.inv_sigma_m,
+        d_camera,
+        d_point: dz * rotation,
+    }
 }
 
 /// Error of a relative-pose prior: `E = Z^-1 T_a T_b^-1` as (Log R_E, t_E).
@@ -757,6 +828,40 @@ mod tests {
                 / (2.0 * h);
             assert!(
                 (fd - lr.d_point.column(i)).norm() < 1e-5 * (1.0 + fd.norm()),
+                "point col {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn inverse_depth_jacobians_match_finite_differences() {
+        let pose = pose(0.1, -0.3, 0.2, 0.2, -0.1, 0.3);
+        let x = (pose.inverse() * nalgebra::Point3::new(0.4, -0.2, 2.0)).coords;
+        let measured = InverseDepthResidual {
+            per_m: 0.45,
+            inv_sigma_m: 50.0,
+        };
+        let at = |p: &Isometry3<f64>, x: &Vector3<f64>| {
+            inverse_depth(&rotation_matrix(p), &p.translation.vector, x, &measured)
+        };
+        let ld = at(&pose, &x);
+        assert!((ld.residual - (0.5 - 0.45) * 50.0).abs() < 1e-9);
+        let h = 1e-6;
+        for i in 0..6 {
+            let fd = (at(&retract(&pose, &unit(i, h)), &x).residual
+                - at(&retract(&pose, &unit(i, -h)), &x).residual)
+                / (2.0 * h);
+            assert!(
+                (fd - ld.d_camera[i]).abs() < 1e-5 * (1.0 + fd.abs()),
+                "pose col {i}"
+            );
+        }
+        for i in 0..3 {
+            let mut d = Vector3::zeros();
+            d[i] = h;
+            let fd = (at(&pose, &(x + d)).residual - at(&pose, &(x - d)).residual) / (2.0 * h);
+            assert!(
+                (fd - ld.d_point[i]).abs() < 1e-5 * (1.0 + fd.abs()),
                 "point col {i}"
             );
         }

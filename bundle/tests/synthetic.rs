@@ -6,6 +6,7 @@ use nalgebra::{
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 
 /// Keyframes along an arc looking at a wall of points, as a drone flies past terrain:
 /// `camera_from_world` poses with the camera's z axis towards +y.
@@ -61,7 +62,38 @@ fn scene(
     observed: impl Fn(usize) -> bool,
     fixed: impl Fn(usize) -> bool,
 ) -> Scene {
+    scene_with_depth(seed, n_poses, observed, fixed, None)
+}
+
+/// How a stereo camera measures inverse depth: Gaussian noise, and a share of wrong
+/// matches uniform over the search range, which is mostly nearer than the scene.
+#[derive(Clone, Copy)]
+struct DepthNoise {
+    sigma_per_m: f64,
+    mismatch_fraction: f64,
+}
+
+impl DepthNoise {
+    fn measure(&self, inverse_depth: f64, rng: &mut ChaCha8Rng) -> f64 {
+        if rng.random_bool(self.mismatch_fraction) {
+            rng.random_range(0.5..2.0)
+        } else {
+            inverse_depth + self.sigma_per_m * rng.sample::<f64, _>(StandardNormal)
+        }
+    }
+}
+
+/// [`scene`] whose observations carry measured inverse depths when `depth` is given
+/// (a stereo camera).
+fn scene_with_depth(
+    seed: u64,
+    n_poses: usize,
+    observed: impl Fn(usize) -> bool,
+    fixed: impl Fn(usize) -> bool,
+    depth: Option<DepthNoise>,
+) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut depth_rng = ChaCha8Rng::seed_from_u64(seed ^ 0xde97);
     let camera = vision::Camera::vi_sensor();
     let (true_poses, true_points) = truth(n_poses, 150, &mut rng);
     let mut problem = Problem::new(camera);
@@ -90,11 +122,22 @@ fn scene(
         .collect();
     for (i, pose) in true_poses.iter().enumerate().filter(|(i, _)| observed(*i)) {
         for (j, x) in true_points.iter().enumerate() {
-            if let Some(px) = camera.project(&(pose * x)) {
-                problem
-                    .add_observation(poses[i], points[j], px, 1.0)
-                    .expect("valid observation");
-            }
+            let in_camera = pose * x;
+            let Some(px) = camera.project(&in_camera) else {
+                continue;
+            };
+            let added = match depth {
+                Some(noise) => problem.add_stereo_observation(
+                    poses[i],
+                    points[j],
+                    px,
+                    1.0,
+                    noise.measure(1.0 / in_camera.z, &mut depth_rng).max(1e-3),
+                    noise.sigma_per_m,
+                ),
+                None => problem.add_observation(poses[i], points[j], px, 1.0),
+            };
+            added.expect("valid observation");
         }
     }
     Scene {
@@ -144,6 +187,89 @@ fn perturbed_problem_recovers_the_truth() {
         rot < 1e-8 && trans < 1e-8 && pts < 1e-7,
         "{rot} {trans} {pts}"
     );
+}
+
+/// Odometry priors that read every motion 3 % long, as a drifting visual-inertial
+/// odometry's scale can, on a monocular problem whose only held pose leaves its scale
+/// free; with `depth`, every observation also carries a measured inverse depth.
+fn scaled_odometry_scene(depth: Option<DepthNoise>) -> Scene {
+    let n = 8;
+    let mut s = scene_with_depth(4, n, |_| true, |i| i == 0, depth);
+    let info = Matrix6::from_diagonal(&Vector6::new(1e4, 1e4, 1e4, 1e2, 1e2, 1e2));
+    for i in 1..n {
+        let mut a_from_b = s.true_poses[i - 1] * s.true_poses[i].inverse();
+        a_from_b.translation.vector *= 1.03;
+        s.problem
+            .add_relative_pose_prior(s.poses[i - 1], s.poses[i], a_from_b, info)
+            .expect("valid prior");
+    }
+    s
+}
+
+/// Mean distance of the poses from the held first one, over the truth's.
+fn scale_of(s: &Scene) -> f64 {
+    let centre = |p: &Isometry3<f64>| p.inverse().translation.vector;
+    let (first, first_true) = (
+        centre(&s.problem.pose(s.poses[0]).expect("pose")),
+        centre(&s.true_poses[0]),
+    );
+    let (mut est, mut truth) = (0.0, 0.0);
+    for (id, t) in s.poses.iter().zip(&s.true_poses).skip(1) {
+        est += (centre(&s.problem.pose(*id).expect("pose")) - first).norm();
+        truth += (centre(t) - first_true).norm();
+    }
+    est / truth
+}
+
+#[test]
+fn stereo_depth_holds_the_scale_that_odometry_lets_drift() {
+    let mut mono = scaled_odometry_scene(None);
+    let summary = mono.problem.solve(&SolverOptions::default());
+    assert!(summary.converged, "{summary:?}");
+    let mono_scale = scale_of(&mono);
+    assert!(
+        (mono_scale - 1.03).abs() < 0.002,
+        "without depth the priors set the scale: {mono_scale}"
+    );
+    // Tandem's stereo: half a pixel of disparity over an 11 cm baseline. At 4–8 m that is
+    // 8–16 % per depth, and about 1000 of them give the scale to some 0.35 % (1σ).
+    let gaussian = DepthNoise {
+        sigma_per_m: 0.02,
+        mismatch_fraction: 0.0,
+    };
+    let mut stereo = scaled_odometry_scene(Some(gaussian));
+    let summary = stereo.problem.solve(&SolverOptions::default());
+    assert!(summary.converged, "{summary:?}");
+    let stereo_scale = scale_of(&stereo);
+    assert!(
+        (stereo_scale - 1.0).abs() < 0.01,
+        "with depth the scale is metric: {stereo_scale}"
+    );
+}
+
+/// Wrong stereo matches fall mostly on the near side; under the default depth loss
+/// (Cauchy) a tenth of them leave the scale metric (seed 4: 0.2 %), where Huber, whose influence
+/// never falls, lets them shrink the map (0.8 %).
+#[test]
+fn near_side_stereo_mismatches_do_not_shrink_the_map() {
+    let noise = DepthNoise {
+        sigma_per_m: 0.01,
+        mismatch_fraction: 0.1,
+    };
+    let solved_scale = |options: &SolverOptions| {
+        let mut s = scaled_odometry_scene(Some(noise));
+        let summary = s.problem.solve(options);
+        assert!(summary.converged, "{summary:?}");
+        scale_of(&s)
+    };
+    let cauchy = solved_scale(&SolverOptions::default());
+    let huber = solved_scale(&SolverOptions {
+        depth_loss: RobustLoss::Huber { scale: 2.0 },
+        ..SolverOptions::default()
+    });
+    eprintln!("scale: Cauchy {cauchy:.5}, Huber {huber:.5}");
+    assert!((cauchy - 1.0).abs() < 0.003, "Cauchy {cauchy}");
+    assert!(1.0 - huber > 2.0 * (1.0 - cauchy).abs(), "Huber {huber}");
 }
 
 #[test]
@@ -289,6 +415,13 @@ fn invalid_inputs_are_refused() {
     assert!(problem.add_observation(a, x, px, 0.0).is_err());
     assert!(problem.add_observation(PoseId(3), x, px, 1.0).is_err());
     assert!(problem.add_observation(a, PointId(9), px, 1.0).is_err());
+    for (inverse_depth, sigma) in [(0.0, 0.01), (-0.5, 0.01), (f64::NAN, 0.01), (0.5, 0.0)] {
+        assert!(
+            problem
+                .add_stereo_observation(a, x, px, 1.0, inverse_depth, sigma)
+                .is_err()
+        );
+    }
     assert!(
         problem
             .add_relative_pose_prior(a, a, Isometry3::identity(), Matrix6::identity())

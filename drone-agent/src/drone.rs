@@ -1,6 +1,7 @@
 //! The drone's onboard loop in simulated time: fly the plan, and at 5 Hz take a camera
 //! frame: semi-dense depth, tracked keypoints, and the drifting visual-inertial odometry
-//! pose it was taken at; every so often the frame becomes a keyframe. No networking here.
+//! pose it was taken at; every so often the frame becomes a keyframe, whose keypoints the
+//! stereo pair gives metric depths where it matches them. No networking here.
 //!
 //! The drone's map frame is its odometry frame, which starts at its true take-off pose
 //! (the scenario's world frame is defined by that take-off). Nothing after take-off sees
@@ -64,6 +65,7 @@ struct Sensors {
     vision: sim::vision_sensor::VisionSensor,
     landmarks: sim::landmarks::LandmarkField,
     tracker: sim::vision_sensor::FeatureTracker,
+    stereo: sim::stereo::StereoMatcher,
     odometry: sim::vio::VisualInertialOdometry,
 }
 
@@ -71,6 +73,8 @@ pub struct Drone {
     robot: RobotId,
     sensors: Sensors,
     rng: ChaCha8Rng,
+    /// The stereo matcher's own draws, so the other sensors' streams do not depend on it.
+    stereo_rng: ChaCha8Rng,
     config: DroneConfig,
     selector: KeyframeSelector,
     /// Index and `odom_from_camera` of the newest keyframe.
@@ -96,6 +100,7 @@ impl Drone {
             depth: sim::DepthCamera::default(),
             vision: sim::vision_sensor::VisionSensor::default(),
             tracker: sim::vision_sensor::FeatureTracker::new(Default::default(), seed ^ 0x7ac),
+            stereo: sim::stereo::StereoMatcher::default(),
             odometry: sim::vio::VisualInertialOdometry::new(Default::default(), seed ^ 0x0d0),
             world,
         };
@@ -103,6 +108,7 @@ impl Drone {
             robot,
             sensors,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xd20e),
+            stereo_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x57e2e0),
             selector: KeyframeSelector::new(config.keyframes),
             config,
             last_keyframe: None,
@@ -157,8 +163,18 @@ impl Drone {
         let observations =
             s.vision
                 .observe(&world_from_camera, &s.landmarks, &s.world, &mut self.rng);
-        let tracked = s.tracker.track(&observations);
+        let mut tracked = s.tracker.track(&observations);
         let keyframe = self.selector.offer(&odom_from_camera).then(|| {
+            let depths = s.stereo.match_keypoints(
+                &world_from_camera,
+                &observations,
+                &s.landmarks,
+                &s.world,
+                &mut self.stereo_rng,
+            );
+            for (keypoint, depth) in tracked.iter_mut().zip(depths) {
+                keypoint.inverse_depth = depth;
+            }
             let index = self.keyframe_truth.len() as u64;
             self.last_keyframe = Some((index, odom_from_camera));
             self.keyframe_truth.push(KeyframeTruth {

@@ -24,9 +24,31 @@ pub enum FusionError {
     },
 }
 
+/// How far an anchored depth frame's pose may still be off after bundle adjustment: the
+/// adjustment reports no marginal covariances, and fusing as if the pose were exact turns
+/// a centimetre between two overlapping flight strips into a gate failure in every cell,
+/// where the higher strip replaces the lower one cell by cell and leaves speckled,
+/// untraversable roughness (measured on rubble: drone ATE after adjustment 1–4 cm, tilt
+/// about 0.1°).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnchoredPoseNoise {
+    pub height_sigma_m: f32,
+    pub tilt_sigma_rad: f32,
+}
+
+impl Default for AnchoredPoseNoise {
+    fn default() -> Self {
+        Self {
+            height_sigma_m: 0.03,
+            tilt_sigma_rad: 0.1f32.to_radians(),
+        }
+    }
+}
+
 /// The server's map and the sequence of batches cut from it.
 pub struct TeamTerrain {
     map: ElevationMap,
+    anchored_noise: AnchoredPoseNoise,
     last_batch: Option<BatchId>,
     points_fused: u64,
     /// Every expected drone has finished its flight.
@@ -43,6 +65,7 @@ impl TeamTerrain {
     pub fn new(geometry: GridGeometry) -> Self {
         Self {
             map: ElevationMap::new(geometry),
+            anchored_noise: AnchoredPoseNoise::default(),
             last_batch: None,
             points_fused: 0,
             complete: false,
@@ -65,13 +88,16 @@ impl TeamTerrain {
     }
 
     /// Fuses one depth batch at `map_from_sensor` (the pose it carries, or its anchor
-    /// keyframe's optimized pose) and keeps it for re-anchoring.
+    /// keyframe's optimized pose) and keeps it for re-anchoring; a batch whose pose is
+    /// not known yet (`None`) is only kept, and the next re-anchoring fuses it.
     pub fn ingest_depth(
         &mut self,
         batch: &DepthBatch,
-        map_from_sensor: Isometry3<f64>,
+        map_from_sensor: Option<Isometry3<f64>>,
     ) -> FuseStats {
-        let stats = fuse_depth(&mut self.map, batch, map_from_sensor);
+        let stats = map_from_sensor
+            .map(|pose| fuse_depth(&mut self.map, batch, pose, self.anchored_noise))
+            .unwrap_or_default();
         self.points_fused += batch.points_in_sensor.len() as u64;
         if !batch.points_in_sensor.is_empty() {
             self.depth_inputs.push(batch.clone());
@@ -83,10 +109,12 @@ impl TeamTerrain {
     /// adjustment moved keyframes), and marks the cells whose state changed for the next
     /// batch. A cell that had data keeps it even when no re-anchored point lands on it
     /// (a published cell cannot be taken back). Returns the number of changed cells.
-    pub fn reanchor(&mut self, pose_of: impl Fn(&DepthBatch) -> Isometry3<f64>) -> usize {
+    pub fn reanchor(&mut self, pose_of: impl Fn(&DepthBatch) -> Option<Isometry3<f64>>) -> usize {
         let mut fresh = ElevationMap::with_params(*self.map.geometry(), *self.map.params());
         for batch in &self.depth_inputs {
-            fuse_depth(&mut fresh, batch, pose_of(batch));
+            if let Some(pose) = pose_of(batch) {
+                fuse_depth(&mut fresh, batch, pose, self.anchored_noise);
+            }
         }
         for cells in &self.patch_inputs {
             fresh.fuse_cells(cells);
@@ -184,17 +212,96 @@ impl TeamTerrain {
     }
 }
 
+/// Fuses one depth frame; a frame anchored to a keyframe sits on an estimated pose and
+/// carries its residual noise, one without an anchor was taken at a true pose.
 fn fuse_depth(
     map: &mut ElevationMap,
     batch: &DepthBatch,
     map_from_sensor: Isometry3<f64>,
+    anchored_noise: AnchoredPoseNoise,
 ) -> FuseStats {
+    let noise = if batch.anchor.is_some() {
+        anchored_noise
+    } else {
+        AnchoredPoseNoise {
+            height_sigma_m: 0.0,
+            tilt_sigma_rad: 0.0,
+        }
+    };
     map.fuse_scan(&RangeScan {
         map_from_sensor,
         points_in_sensor: &batch.points_in_sensor,
         noise: wire::noise_model(&batch.noise),
         max_height_m: batch.max_height_m,
-        sensor_tilt_variance_rad2: 0.0,
-        sensor_height_variance_m2: 0.0,
+        sensor_tilt_variance_rad2: noise.tilt_sigma_rad.powi(2),
+        sensor_height_variance_m2: noise.height_sigma_m.powi(2),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point2, Translation3, UnitQuaternion};
+    use protocol::{DepthAnchor, NoiseParams, PoseWithCovariance, RobotId, Seq};
+
+    /// A 1 m × 1 m patch of floor 2 m below a sensor whose axes are the map's.
+    fn floor_batch() -> DepthBatch {
+        let points = (0..10)
+            .flat_map(|i| (0..10).map(move |j| [0.1 * i as f32, 0.1 * j as f32, -2.0]))
+            .collect();
+        DepthBatch {
+            robot: RobotId::new("drone-1").expect("valid id"),
+            seq: Seq(1),
+            stamp_secs: 1.0,
+            map_from_sensor: PoseWithCovariance::identity_with_diagonal([1e-4; 6]),
+            noise: NoiseParams {
+                along: [0.005, 0.0, 0.0],
+                lateral: [0.001, 0.0, 0.0],
+            },
+            max_height_m: None,
+            points_in_sensor: points,
+            flight_complete: false,
+            anchor: Some(DepthAnchor {
+                keyframe: 3,
+                translation_m: [0.0; 3],
+                rotation: [1.0, 0.0, 0.0, 0.0],
+            }),
+        }
+    }
+
+    fn team() -> TeamTerrain {
+        TeamTerrain::new(GridGeometry::covering(
+            Point2::new(-1.0, -1.0),
+            Point2::new(3.0, 3.0),
+            0.1,
+        ))
+    }
+
+    fn sensor_at(x: f64, z: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(x, 0.0, z), UnitQuaternion::identity())
+    }
+
+    #[test]
+    fn a_frame_whose_anchor_is_unknown_waits_for_the_next_reanchoring() {
+        let mut terrain = team();
+        let batch = floor_batch();
+        let stats = terrain.ingest_depth(&batch, None);
+        assert_eq!(stats, FuseStats::default());
+        assert_eq!(terrain.map().height_at(Point2::new(0.45, 0.45)), None);
+
+        let changed = terrain.reanchor(|_| Some(sensor_at(1.0, 2.5)));
+        assert!(changed >= 81, "{changed} cells fused on re-anchoring");
+        let floor = terrain.map().height_at(Point2::new(1.45, 0.45));
+        assert!(floor.is_some_and(|h| (h - 0.5).abs() < 0.02), "{floor:?}");
+        // The pose it carried was never used: nothing lies where it would have put it.
+        assert_eq!(terrain.map().height_at(Point2::new(0.05, 0.05)), None);
+    }
+
+    #[test]
+    fn reanchoring_skips_frames_that_still_have_no_pose() {
+        let mut terrain = team();
+        terrain.ingest_depth(&floor_batch(), None);
+        assert_eq!(terrain.reanchor(|_| None), 0);
+        assert_eq!(terrain.map().height_at(Point2::new(0.45, 0.45)), None);
+    }
 }

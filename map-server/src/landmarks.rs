@@ -233,20 +233,27 @@ impl TeamLandmarks {
     /// Where a depth frame was taken in the map: its anchor keyframe's optimized pose
     /// composed with the frame's offset from it, else the pose it carries moved by its
     /// trajectory's correction, else as sent (the first trajectory defines the map).
-    pub fn depth_pose(&self, batch: &DepthBatch) -> Isometry3<f64> {
+    /// `None` while the anchor keyframe has not reached the map of its merged trajectory:
+    /// the pose it carries is off by all the odometry drift the adjustment has not yet
+    /// taken out (decimetres), and cells fused there outlive the re-anchoring wherever
+    /// the corrected frame no longer reaches.
+    pub fn depth_pose(&self, batch: &DepthBatch) -> Option<Isometry3<f64>> {
         let sent = protocol::convert::isometry(&batch.map_from_sensor);
         let Some(map) = &self.map else {
-            return sent;
+            return Some(sent);
         };
         let robot = mapping::RobotId(batch.robot.as_str().to_owned());
-        let anchored = batch.anchor.as_ref().and_then(|anchor| {
-            let map_from_keyframe = map.keyframe_pose_in_map(&robot, anchor.keyframe)?;
-            let offset = protocol::convert::rigid(anchor.translation_m, anchor.rotation);
-            Some(map_from_keyframe * offset)
-        });
-        anchored
-            .or_else(|| map.map_from_odom(&robot).map(|m| m * sent))
-            .unwrap_or(sent)
+        let Some(map_from_odom) = map.map_from_odom(&robot) else {
+            return Some(sent);
+        };
+        match &batch.anchor {
+            Some(anchor) => {
+                let map_from_keyframe = map.keyframe_pose_in_map(&robot, anchor.keyframe)?;
+                let offset = protocol::convert::rigid(anchor.translation_m, anchor.rotation);
+                Some(map_from_keyframe * offset)
+            }
+            None => Some(map_from_odom * sent),
+        }
     }
 }
 
@@ -260,8 +267,12 @@ fn to_backend(keyframe: &Keyframe) -> mapping::Keyframe {
         observations: keyframe
             .observations
             .iter()
-            .map(|o| {
-                mapping::KeyframeObservation::new(
+            .map(|o| mapping::KeyframeObservation {
+                inverse_depth: o.inverse_depth.map(|d| vision::InverseDepth {
+                    per_m: f64::from(d.per_m),
+                    sigma_per_m: f64::from(d.sigma_per_m),
+                }),
+                ..mapping::KeyframeObservation::new(
                     Point2::new(f64::from(o.pixel[0]), f64::from(o.pixel[1])),
                     vision::Descriptor(o.descriptor),
                     o.track,

@@ -3,7 +3,7 @@
 
 use nalgebra::{Isometry3, Matrix6, Point2};
 use serde::{Deserialize, Serialize};
-use vision::Descriptor;
+use vision::{Descriptor, InverseDepth};
 
 /// Names one robot's trajectory; each robot's odometry frame is its own until merged.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -28,15 +28,18 @@ pub struct KeyframeObservation {
     pub pixel: nalgebra::Point2<f64>,
     pub descriptor: Descriptor,
     pub track_id: u64,
+    /// Stereo depth, which holds the map's scale in bundle adjustment.
+    pub inverse_depth: Option<InverseDepth>,
 }
 
 impl KeyframeObservation {
-    /// Convenience constructor for generators and converters.
+    /// A keypoint without depth, for generators and converters.
     pub fn new(pixel: Point2<f64>, descriptor: Descriptor, track_id: u64) -> Self {
         Self {
             pixel,
             descriptor,
             track_id,
+            inverse_depth: None,
         }
     }
 }

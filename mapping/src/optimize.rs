@@ -16,6 +16,11 @@
 //! relative prior (see [`relative_covariance`]) it bent and shrank the drone's map (seed
 //! 2: ATE 0.20 m before adjustment, 0.36 m after; now 0.01 m).
 //!
+//! Keypoints with stereo depth add an inverse-depth residual to their reprojection: the
+//! calibrated baseline makes them metric, so the map's scale no longer rests on the
+//! odometry alone, whose scale error over a flight (about 0.5 % over the scaffold's
+//! 45 m) put the far end of the map 5 cm off.
+//!
 //! Gauge: the map frame's position and heading are those of the first keyframe of the
 //! first trajectory, held by a tight prior on its position and yaw only, so that its
 //! tilt, measured like every other keyframe's, is not frozen into the map.
@@ -352,17 +357,22 @@ fn add_landmarks(
         }
         let point = problem.add_point(l.position);
         for (o, pose) in usable {
-            let Some(pixel) = map.trajectories[o.trajectory as usize]
-                .observation(o.seq, o.index)
-                .map(|x| x.pixel)
+            let Some(seen) = map.trajectories[o.trajectory as usize].observation(o.seq, o.index)
             else {
                 continue;
             };
-            observations += usize::from(
-                problem
-                    .add_observation(pose, point, pixel, sigma_px)
-                    .is_ok(),
-            );
+            let added = match seen.inverse_depth {
+                Some(d) => problem.add_stereo_observation(
+                    pose,
+                    point,
+                    seen.pixel,
+                    sigma_px,
+                    d.per_m,
+                    d.sigma_per_m,
+                ),
+                None => problem.add_observation(pose, point, seen.pixel, sigma_px),
+            };
+            observations += usize::from(added.is_ok());
         }
         points.push((l.id, point));
     }

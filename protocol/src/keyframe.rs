@@ -47,12 +47,31 @@ impl Validate for CameraWire {
     }
 }
 
-/// One keypoint: where it is, what it looks like, and the front end's track it belongs to.
+/// One keypoint: where it is, what it looks like, the front end's track it belongs to,
+/// and its metric depth where a stereo pair matched it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ObservationWire {
     pub pixel: [f32; 2],
     pub descriptor: [u64; 4],
     pub track: u64,
+    pub inverse_depth: Option<InverseDepthWire>,
+}
+
+/// A keypoint's inverse depth `1/z` in its camera and its standard deviation, 1/m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct InverseDepthWire {
+    pub per_m: f32,
+    pub sigma_per_m: f32,
+}
+
+impl InverseDepthWire {
+    /// In front of the camera, with a usable standard deviation.
+    fn is_usable(&self) -> bool {
+        self.per_m.is_finite()
+            && self.per_m > 0.0
+            && self.sigma_per_m.is_finite()
+            && self.sigma_per_m > 0.0
+    }
 }
 
 /// A keyframe: the odometry pose estimate with covariance and the keypoints seen there.
@@ -110,6 +129,10 @@ impl Keyframe {
                     pixel: [o.pixel.x as f32, o.pixel.y as f32],
                     descriptor: o.descriptor.0,
                     track: o.track_id,
+                    inverse_depth: o.inverse_depth.map(|d| InverseDepthWire {
+                        per_m: d.per_m as f32,
+                        sigma_per_m: d.sigma_per_m as f32,
+                    }),
                 })
                 .collect(),
             final_keyframe: false,
@@ -149,11 +172,17 @@ impl Validate for Keyframe {
             let [u, v] = o.pixel;
             u.is_finite() && v.is_finite() && (0.0..w).contains(&u) && (0.0..h).contains(&v)
         };
-        if self.observations.iter().all(on_image) {
+        if !self.observations.iter().all(on_image) {
+            return Err(ValidationError::Inconsistent(
+                "observation pixel off the image",
+            ));
+        }
+        let usable_depth = |o: &ObservationWire| o.inverse_depth.is_none_or(|d| d.is_usable());
+        if self.observations.iter().all(usable_depth) {
             Ok(())
         } else {
             Err(ValidationError::Inconsistent(
-                "observation pixel off the image",
+                "observation depth not finite and positive",
             ))
         }
     }
@@ -161,7 +190,7 @@ impl Validate for Keyframe {
 
 impl WireMessage for Keyframe {
     const KIND: MessageKind = MessageKind::Keyframe;
-    const MAX_PAYLOAD_BYTES: usize = MAX_OBSERVATIONS * 48 + 4096;
+    const MAX_PAYLOAD_BYTES: usize = MAX_OBSERVATIONS * 64 + 4096;
 }
 
 impl Sequenced for Keyframe {

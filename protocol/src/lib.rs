@@ -48,7 +48,7 @@ pub use envelope::{
     peek_kind,
 };
 pub use ids::{BatchId, IdError, RobotId, Seq, StreamKind, TeamId};
-pub use keyframe::{CameraWire, Keyframe, KeyframeCapture, ObservationWire};
+pub use keyframe::{CameraWire, InverseDepthWire, Keyframe, KeyframeCapture, ObservationWire};
 pub use server_to_walker::{BatchAnnounce, LandmarkWire, MapBatch, TrajectoryCorrection};
 pub use validate::{Validate, ValidationError};
 pub use walker_to_server::{

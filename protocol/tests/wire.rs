@@ -545,6 +545,10 @@ fn keyframe() -> Keyframe {
                 pixel: [i as f32 * 10.0, 100.5],
                 descriptor: [i, !i, i * 3, 7],
                 track: i,
+                inverse_depth: (i % 3 != 0).then_some(InverseDepthWire {
+                    per_m: 0.3 + i as f32 * 0.01,
+                    sigma_per_m: 0.018,
+                }),
             })
             .collect(),
         final_keyframe: false,
@@ -598,6 +602,11 @@ fn bad_keyframes_and_landmarks_are_rejected() {
     let mut bad_camera = keyframe();
     bad_camera.camera.projection[0] = -1.0;
     assert!(encode(&bad_camera).is_err());
+    for (per_m, sigma_per_m) in [(-0.2, 0.01), (0.0, 0.01), (f32::NAN, 0.01), (0.3, 0.0)] {
+        let mut bad_depth = keyframe();
+        bad_depth.observations[1].inverse_depth = Some(InverseDepthWire { per_m, sigma_per_m });
+        assert!(encode(&bad_depth).is_err(), "{per_m} ± {sigma_per_m}");
+    }
     let mut nan_landmark = batch_with_landmarks();
     nan_landmark.landmarks[0].position_m[2] = f64::INFINITY;
     assert!(encode(&nan_landmark).is_err());

@@ -14,6 +14,7 @@ pub mod landmarks;
 pub mod rubble;
 pub mod scenario;
 pub mod sensors;
+pub mod stereo;
 pub mod truth;
 pub mod vio;
 pub mod vision_sensor;

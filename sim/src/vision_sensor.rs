@@ -487,6 +487,7 @@ impl FeatureTracker {
                     pixel: o.pixel,
                     descriptor: o.descriptor,
                     track_id,
+                    inverse_depth: None,
                 }
             })
             .collect();

@@ -84,10 +84,11 @@ pub fn map_the_flight(scenario: &str, seed: u64) -> MappedFlight {
 /// Bundle adjustment must make the drifting odometry's keyframes more accurate on every
 /// seed, not on average: the walker localizes in whatever map it is served. (With the
 /// plain difference of keyframe covariances as the relative prior, seeds 2 and 3 ended at
-/// 0.36 and 0.26 m, worse than the odometry; now 0.010 and 0.051 m.)
+/// 0.36 and 0.26 m, worse than the odometry. Without stereo depth the odometry's scale
+/// drift left seeds 3 and 4 at 5.1 and 5.4 cm; with it 1.0–2.7 cm on seeds 1–5.)
 #[test]
 fn bundle_adjustment_corrects_the_drones_drift_on_every_seed() {
-    let graded: Vec<(u64, f64, f64)> = (1..=3)
+    let graded: Vec<(u64, f64, f64)> = (1..=5)
         .map(|seed| {
             let report = map_the_flight("scaffold", seed).report;
             let before = report.drone_ate_before_ba_m.expect("keyframes");
@@ -98,7 +99,7 @@ fn bundle_adjustment_corrects_the_drones_drift_on_every_seed() {
         .collect();
     for (seed, before, after) in graded {
         assert!(
-            after < 0.3 * before && after < 0.075,
+            after < 0.3 * before && after < 0.035,
             "seed {seed}: bundle adjustment left ATE {after:.3} m of {before:.3} m"
         );
     }

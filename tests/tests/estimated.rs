@@ -29,7 +29,7 @@ async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
 
 /// The scaffold mission with no ground truth on board: the walker localizes in the
 /// drone's map with no prior, walks on its EKF and reaches the goal within the issue's
-/// bounds (5 cm, 1°; 1.6 cm, 0.2° measured) and the control frame never steps by more
+/// bounds (5 cm, 1°; 1.7 cm, 0.27° measured) and the control frame never steps by more
 /// than 1 cm.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses() {
@@ -113,37 +113,36 @@ async fn sweep(scenario: &str, seeds: u64, mode: Mode, bounds: Bounds) {
     assert!(failures.is_empty(), "failed: {failures:#?}");
 }
 
-/// Five seeds on the complete map. After bundle adjustment the drone's scale drift still
-/// leaves seeds 3 and 4 maps 5 cm off: 1.5–7.6 cm localization RMSE measured.
+/// Five seeds on the complete map, within the issue's 5 cm: the stereo depths of the
+/// keyframes' keypoints pin the map's scale (1.5–3.7 cm localization RMSE measured; 1.5–7.9
+/// cm before, when the drone's scale drift left seeds 3 and 4 maps 5 cm off).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_sequential() {
     let bounds = Bounds {
-        position_m: 0.1,
+        position_m: 0.05,
         control_jump_m: SCAFFOLD_JUMP_M,
     };
     sweep("scaffold", 5, Mode::Sequential, bounds).await;
 }
 
 /// Five seeds while the drone is still mapping: the walker localizes in a map whose drift
-/// the drone has not yet closed (1.6–8.6 cm measured). Seeds 1–5 succeeded in all 26 runs
-/// measured (16 with the walker's keyframes on, two sweeps of them two at a time, and 10
-/// without); over seeds 1–50 with the walker's keyframes on, 60 of 63 runs succeeded:
-/// seed 29 once, before the walker was kept from founding the map, and seed 49 both times:
-/// it stalls at the deck's end, where the walker's laser and the drone's depth place the
-/// edges a few cm apart and the narrowed passage fails every plan.
+/// the drone has not yet closed (1.8–3.8 cm localization RMSE measured, 0.43° at most).
+/// With the walker's keyframes on (not the default), seed 49 of seeds 1–50 stalled on an
+/// earlier build at the deck's end, where the walker's laser and the drone's depth placed
+/// the edges a few cm apart and the narrowed passage failed every plan.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_concurrent() {
     let bounds = Bounds {
-        position_m: 0.2,
+        position_m: 0.05,
         control_jump_m: SCAFFOLD_JUMP_M,
     };
     sweep("scaffold", 5, Mode::Concurrent, bounds).await;
 }
 
-/// The 40 m rubble field, three seeds: localization 3–4 cm and 0.1° RMSE measured. Its
-/// rough ground makes the feet slip more often, and the EKF's correction after a slip has
-/// stepped the control frame by up to 9.9 mm (seed 2): the issue bounds the step on the
-/// scaffold only, here twice that is the bound.
+/// The 40 m rubble field, three seeds: localization 2.1–2.5 cm and 0.12° RMSE measured.
+/// Its rough ground makes the feet slip more often, and the EKF's correction after a slip
+/// has stepped the control frame by up to 9.9 mm (seed 2, an earlier build; 4.8 mm now):
+/// the issue bounds the step on the scaffold only, here twice that is the bound.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
     let bounds = Bounds {
@@ -151,6 +150,17 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
         control_jump_m: 2.0 * SCAFFOLD_JUMP_M,
     };
     sweep("rubble", 3, Mode::Sequential, bounds).await;
+}
+
+/// The rubble field while the drone is still mapping it: the walker starts on the first
+/// batches and re-plans as the map grows (3.2–3.8 cm localization RMSE, 0.32° measured).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rubble_succeeds_on_estimated_poses_for_three_seeds_concurrent() {
+    let bounds = Bounds {
+        position_m: 0.1,
+        control_jump_m: 2.0 * SCAFFOLD_JUMP_M,
+    };
+    sweep("rubble", 3, Mode::Concurrent, bounds).await;
 }
 
 /// The controls' mission: scaffold seed 1, sequential, on estimates, with localization

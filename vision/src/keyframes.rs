@@ -13,6 +13,17 @@ pub struct TrackedKeypoint {
     pub pixel: Point2<f64>,
     pub descriptor: Descriptor,
     pub track_id: u64,
+    /// Where a stereo pair matched the keypoint: its metric depth.
+    pub inverse_depth: Option<InverseDepth>,
+}
+
+/// A keypoint's inverse depth `1/z` in its camera, 1/m, with its standard deviation: a
+/// rectified stereo pair measures it as disparity over focal length times baseline, with
+/// noise constant in disparity and therefore in inverse depth.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct InverseDepth {
+    pub per_m: f64,
+    pub sigma_per_m: f64,
 }
 
 impl TrackedKeypoint {

@@ -14,7 +14,7 @@ pub mod synthetic;
 
 pub use camera::{Camera, Distortion, Intrinsics};
 pub use descriptor::Descriptor;
-pub use keyframes::{KeyframePolicy, KeyframeSelector, TrackedKeypoint};
+pub use keyframes::{InverseDepth, KeyframePolicy, KeyframeSelector, TrackedKeypoint};
 pub use localize::{
     Keypoint, LocalizationError, LocalizationParams, Localizer, MapLandmark, PoseEstimate,
 };

@@ -54,6 +54,8 @@ pub fn write(out: &Path, report: &MissionReport, artifacts: &RunArtifacts) -> an
             elevation_figure("Elevation map when the walker started", initial, artifacts),
         )?;
     }
+    let error = height_error(artifacts.elevation, artifacts.ground_truth_elevation);
+    save(out, "elevation_error.png", error_figure(&error, artifacts))?;
     save(out, "traversability.png", traversability_figure(artifacts))?;
     save(out, "drone_trajectory.png", drone_figure(artifacts))?;
     save(
@@ -173,6 +175,33 @@ fn elevation_figure<'a>(title: &str, grid: &'a Grid<f32>, a: &RunArtifacts) -> F
         colormap: Colormap::Viridis,
         value_range: None,
         scale_label: "elevation [m]".into(),
+        polylines: vec![walked_line(a)],
+        markers: markers(a),
+    }
+}
+
+/// Measured minus true height per cell (NaN where either is unknown): strips of a flight
+/// that disagree, or a map that sits tilted, show here before they show as roughness.
+fn height_error(measured: &Grid<f32>, truth: &Grid<f32>) -> Grid<f32> {
+    let mut error = Grid::filled(*measured.geometry(), f32::NAN);
+    for ((e, &m), &t) in error
+        .as_mut_slice()
+        .iter_mut()
+        .zip(measured.as_slice())
+        .zip(truth.as_slice())
+    {
+        *e = m - t;
+    }
+    error
+}
+
+fn error_figure<'a>(error: &'a Grid<f32>, a: &RunArtifacts) -> Figure<'a> {
+    Figure {
+        title: "Elevation error: measured minus true height".into(),
+        raster: Some(raster(error)),
+        colormap: Colormap::Viridis,
+        value_range: Some((-0.1, 0.1)),
+        scale_label: "error [m]".into(),
         polylines: vec![walked_line(a)],
         markers: markers(a),
     }
