@@ -343,9 +343,9 @@ impl LeggedEkf {
         if self.dense_reference {
             self.dense_propagate(&phi, &r, dt);
         } else {
+            // P Φᵀ, transposed in place (P is symmetric, so that is Φ P), times Φᵀ again.
             apply_transition(&mut self.cov, &phi);
-            let cov_t = self.cov.transpose();
-            self.cov = cov_t;
+            self.cov.transpose_mut();
             apply_transition(&mut self.cov, &phi);
             self.add_process_noise(dt);
         }
@@ -409,25 +409,33 @@ impl LeggedEkf {
             self.cov[(IBG + k, IBG + k)] += p.gyro_bias_walk.powi(2) * dt;
         }
         // Gyro noise enters every invariant block through −[x̂]× R̂: a rank-3 term.
-        let mut blocks: [(usize, Matrix3<f64>); 3 + FOOT_COUNT] =
-            [(usize::MAX, Matrix3::zeros()); 3 + FOOT_COUNT];
+        let mut blocks = [(0, Matrix3::zeros()); 3 + FOOT_COUNT];
         blocks[0] = (IP, skew(&self.lever(&self.state.position)));
         blocks[1] = (IV, skew(&self.state.velocity));
         blocks[2] = (ITH, Matrix3::identity());
+        let mut used = 3;
         for i in 0..FOOT_COUNT {
             if self.in_stance[i] {
-                blocks[3 + i] = (IF + 3 * i, skew(&self.lever(&self.state.footholds[i])));
+                blocks[used] = (IF + 3 * i, skew(&self.lever(&self.state.footholds[i])));
+                used += 1;
                 let qf = p.foothold_walk.powi(2) * dt;
                 for k in 0..3 {
                     self.cov[(IF + 3 * i + k, IF + 3 * i + k)] += qf;
                 }
             }
         }
-        for (ia, ca) in blocks.iter().filter(|b| b.0 != usize::MAX) {
-            for (ib, cb) in blocks.iter().filter(|b| b.0 != usize::MAX) {
-                let q = ca * cb.transpose() * qg;
+        // Each off-diagonal block once and its transpose mirrored: Q is symmetric.
+        let blocks = &blocks[..used];
+        for (a, (ia, ca)) in blocks.iter().enumerate() {
+            let ca = ca * qg;
+            for (ib, cb) in &blocks[a..] {
+                let q = ca * cb.transpose();
                 let mut view = self.cov.fixed_view_mut::<3, 3>(*ia, *ib);
                 view += q;
+                if ia != ib {
+                    let mut view = self.cov.fixed_view_mut::<3, 3>(*ib, *ia);
+                    view += q.transpose();
+                }
             }
         }
     }
@@ -758,7 +766,7 @@ impl Transition {
 /// θ; v reads θ; θ and feet read b_g, which never change).
 fn apply_transition(m: &mut Cov, t: &Transition) {
     // Each block reads only columns written after it, so all of it works in place.
-    add_columns_times(m, IP, IV, &(Matrix3::identity() * t.p_v));
+    add_columns_scaled(m, IP, IV, t.p_v);
     add_columns_times(m, IP, ITH, &t.p_th);
     add_columns_times(m, IP, IBA, &t.p_ba);
     add_columns_times(m, IP, IBG, &t.p_bg);
@@ -792,6 +800,17 @@ fn add_columns_times(m: &mut Cov, dst: usize, src: usize, t: &Matrix3<f64>) {
         for (((x, y0), y1), y2) in col.iter_mut().zip(s0).zip(s1).zip(s2) {
             *x += y0 * a0 + y1 * a1 + y2 * a2;
         }
+    }
+}
+
+/// `m[:, dst..dst + 3] += s m[:, src..src + 3]` (disjoint column blocks, `src > dst`):
+/// [`add_columns_times`] for a multiple of the identity, a third of its work.
+fn add_columns_scaled(m: &mut Cov, dst: usize, src: usize, s: f64) {
+    const N: usize = ERROR_DIM;
+    debug_assert!(dst + 3 <= src);
+    let (low, high) = m.as_mut_slice().split_at_mut(src * N);
+    for (x, y) in low[dst * N..(dst + 3) * N].iter_mut().zip(&high[..3 * N]) {
+        *x += s * y;
     }
 }
 
