@@ -34,8 +34,7 @@ pub struct MissionOptions {
     pub localization: bool,
     /// The map-server serves the pruned landmark map.
     pub prune: bool,
-    /// The walker sends keyframes of its own once localized (off by default: see
-    /// `EstimatorConfig::keyframes`).
+    /// The walker sends keyframes of its own once localized.
     pub walker_keyframes: bool,
 }
 
@@ -53,7 +52,7 @@ impl Default for MissionOptions {
             poses: PoseSource::GroundTruth,
             localization: true,
             prune: true,
-            walker_keyframes: false,
+            walker_keyframes: true,
         }
     }
 }

@@ -29,7 +29,7 @@ async fn on_estimates(scenario: &str, seed: u64, mode: Mode) -> MissionReport {
 
 /// The scaffold mission with no ground truth on board: the walker localizes in the
 /// drone's map with no prior, walks on its EKF and reaches the goal within the issue's
-/// bounds (5 cm, 1°; 1.7 cm, 0.27° measured) and the control frame never steps by more
+/// bounds (5 cm, 1°; 1.4 cm, 0.28° measured) and the control frame never steps by more
 /// than 1 cm.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses() {
@@ -114,7 +114,7 @@ async fn sweep(scenario: &str, seeds: u64, mode: Mode, bounds: Bounds) {
 }
 
 /// Five seeds on the complete map, within the issue's 5 cm: the stereo depths of the
-/// keyframes' keypoints pin the map's scale (1.5–3.7 cm localization RMSE measured; 1.5–7.9
+/// keyframes' keypoints pin the map's scale (1.4–3.6 cm localization RMSE measured; 1.5–7.9
 /// cm before, when the drone's scale drift left seeds 3 and 4 maps 5 cm off).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_sequential() {
@@ -126,10 +126,10 @@ async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_sequential() {
 }
 
 /// Five seeds while the drone is still mapping: the walker localizes in a map whose drift
-/// the drone has not yet closed (1.8–3.8 cm localization RMSE measured, 0.43° at most).
-/// With the walker's keyframes on (not the default), seed 49 of seeds 1–50 stalled on an
-/// earlier build at the deck's end, where the walker's laser and the drone's depth placed
-/// the edges a few cm apart and the narrowed passage failed every plan.
+/// the drone has not yet closed (1.6–3.7 cm localization RMSE measured, 0.41° at most).
+/// Over seeds 1–50 on an earlier build, seed 49 stalled at the deck's end, where the
+/// walker's laser and the drone's depth placed the edges a few cm apart and the narrowed
+/// passage failed every plan.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_concurrent() {
     let bounds = Bounds {
@@ -139,9 +139,9 @@ async fn scaffold_succeeds_on_estimated_poses_for_five_seeds_concurrent() {
     sweep("scaffold", 5, Mode::Concurrent, bounds).await;
 }
 
-/// The 40 m rubble field, three seeds: localization 2.1–2.5 cm and 0.12° RMSE measured.
+/// The 40 m rubble field, three seeds: localization 2.1–2.4 cm and 0.11° RMSE measured.
 /// Its rough ground makes the feet slip more often, and the EKF's correction after a slip
-/// has stepped the control frame by up to 9.9 mm (seed 2, an earlier build; 4.8 mm now):
+/// has stepped the control frame by up to 9.9 mm (seed 2, an earlier build; 6.0 mm now):
 /// the issue bounds the step on the scaffold only, here twice that is the bound.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
@@ -153,7 +153,7 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds() {
 }
 
 /// The rubble field while the drone is still mapping it: the walker starts on the first
-/// batches and re-plans as the map grows (3.2–3.8 cm localization RMSE, 0.32° measured).
+/// batches and re-plans as the map grows (3.2–3.3 cm localization RMSE, 0.23° measured).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rubble_succeeds_on_estimated_poses_for_three_seeds_concurrent() {
     let bounds = Bounds {
@@ -219,8 +219,8 @@ async fn without_localization_the_walker_drifts() {
 }
 
 /// Control: with pruning off the map-server serves every landmark; the pruned map must be
-/// several times smaller and localize the walker as often (measured on seed 1: 1717
-/// landmarks against 715, 75 % of frames localized either way).
+/// several times smaller and localize the walker as often (measured on seed 1: 2102
+/// landmarks against 821, 70 % and 73 % of frames localized).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pruning_serves_a_smaller_map_that_localizes_as_well() {
     let pruned = control(true, true).await;

@@ -47,10 +47,9 @@ pub struct EstimatorConfig {
     /// that far off.
     pub max_position_sigma_m: f64,
     pub max_yaw_sigma_rad: f64,
-    /// When a camera frame becomes a keyframe for the map-server (`None`, the default:
-    /// none sent). Off by default because on the 40 m rubble field the rounds they start
-    /// re-anchor the whole elevation map mid-walk, and a walker then stood at its start
-    /// replanning without a path until the time limit (README, known gap).
+    /// When a camera frame becomes a keyframe for the map-server, which merges the
+    /// walker's trajectory into the drone's map (`None`: none sent, the walker only
+    /// consumes the map).
     pub keyframes: Option<KeyframePolicy>,
 }
 
@@ -73,7 +72,7 @@ impl Default for EstimatorConfig {
             max_tilt_disagreement_rad: 3f64.to_radians(),
             max_position_sigma_m: 0.15,
             max_yaw_sigma_rad: 1.5f64.to_radians(),
-            keyframes: None,
+            keyframes: Some(KeyframePolicy::ground()),
         }
     }
 }

@@ -48,7 +48,7 @@ struct Args {
     #[arg(long, value_enum, default_value_t = OnOff::On)]
     localization: OnOff,
     /// Send keyframes of its own once localized, for the server to merge into the map.
-    #[arg(long, value_enum, default_value_t = OnOff::Off)]
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
     keyframes: OnOff,
 }
 

@@ -49,8 +49,8 @@ struct Args {
     #[arg(long, value_enum, default_value_t = OnOff::On)]
     prune: OnOff,
     /// `on`: the walker sends keyframes of its own once localized, merged into the
-    /// drone's map (off by default: on rubble their rounds stalled a walker).
-    #[arg(long = "walker-keyframes", value_enum, default_value_t = OnOff::Off)]
+    /// drone's map; `off`: the walker only consumes the map.
+    #[arg(long = "walker-keyframes", value_enum, default_value_t = OnOff::On)]
     walker_keyframes: OnOff,
 }
 
