@@ -58,6 +58,14 @@ pub(crate) struct InverseDepthResidual {
     pub inv_sigma_m: f64,
 }
 
+impl InverseDepthResidual {
+    /// `(1/z − measured)/σ` for a point at depth `z` in the observing camera.
+    #[inline]
+    pub fn whitened(&self, z: f64) -> f64 {
+        (1.0 / z - self.per_m) * self.inv_sigma_m
+    }
+}
+
 /// Odometry prior on `a_from_b = T_a T_b^-1` (both `camera_from_world`).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RelativePrior {

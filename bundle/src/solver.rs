@@ -9,7 +9,7 @@
 use std::ops::AddAssign;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, Vector2, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, SVector, Vector2, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use tracing::debug;
 
@@ -326,7 +326,7 @@ impl<'a, C: Projection> Solver<'a, C> {
                     eval.squared_px += e.norm_squared();
                     eval.valid += 1;
                     if let Some(d) = &o.inverse_depth {
-                        let r = (1.0 / p.z - d.per_m) * d.inv_sigma_m;
+                        let r = d.whitened(p.z);
                         eval.cost += 0.5 * self.options.depth_loss.evaluate(r * r).0;
                     }
                 }
@@ -379,15 +379,15 @@ impl<'a, C: Projection> Solver<'a, C> {
             lin.eval.cost += 0.5 * rho;
             lin.eval.squared_px += s / (o.inv_sigma * o.inv_sigma);
             lin.eval.valid += 1;
-            let jp_w = lr.d_point.transpose() * weight;
-            lin.v[o.point] += jp_w * lr.d_point;
-            lin.gp[o.point] += jp_w * lr.residual;
-            if let Some(s) = self.slot[o.pose] {
-                let jc_w = lr.d_camera.transpose() * weight;
-                lin.u[s] += jc_w * lr.d_camera;
-                lin.gc[s] += jc_w * lr.residual;
-                lin.w[k] = jc_w * lr.d_point;
-            }
+            self.accumulate(
+                o,
+                k,
+                &lr.d_camera,
+                &lr.d_point,
+                &lr.residual,
+                weight,
+                &mut lin,
+            );
             if let Some(d) = &o.inverse_depth {
                 let ld = inverse_depth(
                     &rotations[o.pose],
@@ -395,7 +395,10 @@ impl<'a, C: Projection> Solver<'a, C> {
                     &x,
                     d,
                 );
-                self.add_inverse_depth(&ld, o, k, &mut lin);
+                let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
+                lin.eval.cost += 0.5 * rho;
+                let residual = SVector::<f64, 1>::new(ld.residual);
+                self.accumulate(o, k, &ld.d_camera, &ld.d_point, &residual, weight, &mut lin);
             }
         }
         for prior in &problem.priors {
@@ -407,24 +410,27 @@ impl<'a, C: Projection> Solver<'a, C> {
         lin
     }
 
-    /// Adds one inverse-depth residual to the normal equations of its observation `k`.
-    fn add_inverse_depth(
+    /// Adds one whitened residual block of observation `k` (its pixel or its inverse
+    /// depth), with its robust-loss `weight`, to the normal equations.
+    #[allow(clippy::too_many_arguments)]
+    fn accumulate<const R: usize>(
         &self,
-        ld: &InverseDepth,
         o: &Observation,
         k: usize,
+        d_camera: &SMatrix<f64, R, CB>,
+        d_point: &SMatrix<f64, R, 3>,
+        residual: &SVector<f64, R>,
+        weight: f64,
         lin: &mut Linearization,
     ) {
-        let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
-        lin.eval.cost += 0.5 * rho;
-        let jp_w = ld.d_point.transpose() * weight;
-        lin.v[o.point] += jp_w * ld.d_point;
-        lin.gp[o.point] += jp_w * ld.residual;
+        let jp_w = d_point.transpose() * weight;
+        lin.v[o.point] += jp_w * d_point;
+        lin.gp[o.point] += jp_w * residual;
         if let Some(s) = self.slot[o.pose] {
-            let jc_w = ld.d_camera.transpose() * weight;
-            lin.u[s] += jc_w * ld.d_camera;
-            lin.gc[s] += jc_w * ld.residual;
-            lin.w[k] += jc_w * ld.d_point;
+            let jc_w = d_camera.transpose() * weight;
+            lin.u[s] += jc_w * d_camera;
+            lin.gc[s] += jc_w * residual;
+            lin.w[k] += jc_w * d_point;
         }
     }
 
@@ -621,7 +627,7 @@ pub(crate) fn inverse_depth(
         .copy_from(&(-dz * skew(&p)));
     d_camera.fixed_view_mut::<1, 3>(0, 3).copy_from(&dz);
     InverseDepth {
-        residual: (iz - measured.per_m) * measured.inv_sigma_m,
+        residual: measured.whitened(p.z),
         d_camera,
         d_point: dz * rotation,
     }
