@@ -50,7 +50,7 @@ pub struct FrameOutput {
 }
 
 /// A keyframe's true camera pose, kept for scoring the map (ATE) and never sent.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct KeyframeTruth {
     pub index: u64,
     pub world_from_camera_xyz_m: [f64; 3],
@@ -82,6 +82,8 @@ pub struct Drone {
     keyframe_truth: Vec<KeyframeTruth>,
     next_frame_s: f64,
     frames: u64,
+    /// Added to every keyframe number (see [`Drone::number_keyframes_from`]).
+    keyframe_offset: u64,
 }
 
 impl Drone {
@@ -115,6 +117,7 @@ impl Drone {
             keyframe_truth: Vec::new(),
             next_frame_s: 0.0,
             frames: 0,
+            keyframe_offset: 0,
         })
     }
 
@@ -134,9 +137,65 @@ impl Drone {
         self.keyframe_truth.len() as u64
     }
 
+    /// Numbers this flight's keyframes from `first`: a drone-agent that starts a new
+    /// flight on an outbox that already sent keyframes must not reuse their numbers (the
+    /// server keeps keyframes by robot and number).
+    pub fn number_keyframes_from(&mut self, first: u64) {
+        self.keyframe_offset = first;
+    }
+
+    fn next_keyframe_index(&self) -> u64 {
+        self.keyframe_offset + self.keyframe_truth.len() as u64
+    }
+
     /// True and estimated keyframe positions, for scoring only.
     pub fn keyframe_truth(&self) -> &[KeyframeTruth] {
         &self.keyframe_truth
+    }
+
+    /// Takes up the flight at `now_s`, as a drone-agent restarted mid-flight: the
+    /// odometry and the feature tracker kept running while the agent was down (they are
+    /// the sensor's, not the agent's), so they are brought forward over the frames missed,
+    /// which are neither captured nor sent; the next frame is a keyframe, so the depth
+    /// that follows anchors to a keyframe the server gets. Keyframes in the gap keep
+    /// their numbers (never sent), so the numbering continues where the server left it.
+    pub fn resume_at(&mut self, now_s: f64) {
+        let mut skipped = 0u64;
+        while self.next_frame_s < now_s && self.next_frame_s <= self.sensors.flight.duration_s() {
+            self.advance_sensors(self.next_frame_s);
+            self.next_frame_s += self.config.frame_period_s;
+            skipped += 1;
+        }
+        if skipped > 0 {
+            self.selector.restart();
+            tracing::info!(skipped, t_s = now_s, "flight taken up mid-way");
+        }
+    }
+
+    /// The odometry, tracker and keyframe numbering over one frame that is not sent.
+    fn advance_sensors(&mut self, t_s: f64) {
+        let s = &mut self.sensors;
+        let world_from_body = s.flight.pose_at(t_s);
+        let world_from_camera = world_from_body * s.flight.body_from_camera();
+        let estimate = s.odometry.update(t_s, &world_from_body);
+        let odom_from_body = if self.config.poses == link::cli::PoseSource::Estimated {
+            estimate.odom_from_body
+        } else {
+            world_from_body
+        };
+        let observations =
+            s.vision
+                .observe(&world_from_camera, &s.landmarks, &s.world, &mut self.rng);
+        s.tracker.track(&observations);
+        let odom_from_camera = odom_from_body * s.flight.body_from_camera();
+        if self.selector.offer(&odom_from_camera) {
+            let index = self.next_keyframe_index();
+            self.keyframe_truth.push(KeyframeTruth {
+                index,
+                world_from_camera_xyz_m: world_from_camera.translation.vector.into(),
+                odom_from_camera_xyz_m: odom_from_camera.translation.vector.into(),
+            });
+        }
     }
 
     /// The frame due at or before `now_s`, if any (one per call, in order).
@@ -164,6 +223,7 @@ impl Drone {
             s.vision
                 .observe(&world_from_camera, &s.landmarks, &s.world, &mut self.rng);
         let mut tracked = s.tracker.track(&observations);
+        let next_index = self.keyframe_offset + self.keyframe_truth.len() as u64;
         let keyframe = self.selector.offer(&odom_from_camera).then(|| {
             let depths = s.stereo.match_keypoints(
                 &world_from_camera,
@@ -175,7 +235,7 @@ impl Drone {
             for (keypoint, depth) in tracked.iter_mut().zip(depths) {
                 keypoint.inverse_depth = depth;
             }
-            let index = self.keyframe_truth.len() as u64;
+            let index = next_index;
             self.last_keyframe = Some((index, odom_from_camera));
             self.keyframe_truth.push(KeyframeTruth {
                 index,
@@ -264,7 +324,7 @@ impl Drone {
         Keyframe::final_marker(
             self.robot.clone(),
             &self.sensors.vision.camera,
-            self.keyframe_truth.len() as u64,
+            self.next_keyframe_index(),
             self.sensors.flight.duration_s(),
             &pose,
         )

@@ -1,10 +1,9 @@
 //! `drone-agent`: one drone of the team. Parses flags and runs [`drone_agent::run`].
 
 use std::process::ExitCode;
-use std::time::Duration;
 
 use clap::Parser;
-use link::cli::TeamArgs;
+use link::cli::{OutboxArgs, TeamArgs};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -14,6 +13,8 @@ use link::cli::TeamArgs;
 struct Args {
     #[command(flatten)]
     team: TeamArgs,
+    #[command(flatten)]
+    outbox: OutboxArgs,
     /// This robot's id (the second level of its keys).
     #[arg(long, default_value = "drone1")]
     robot: String,
@@ -22,7 +23,8 @@ struct Args {
     scenario: String,
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Bulk send budget in bytes per second (unlimited when absent).
+    /// Bulk send budget in bytes per second (when absent the congestion window alone
+    /// adapts the rate to the link).
     #[arg(long)]
     pace_bytes_per_s: Option<f64>,
     /// The drone's pose: its drifting visual-inertial odometry, or the simulator's truth.
@@ -48,12 +50,23 @@ async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
             ..Default::default()
         },
         pace_bytes_per_sec: args.pace_bytes_per_s,
-        flush_timeout: Duration::from_secs(120),
+        outbox: Some(args.outbox.path(&args.team.team, &args.robot)),
+        wait_limit: args.team.wait_limit()?,
+        mission_epoch_ms: 0,
     };
     let clock = args.team.clock()?;
-    let session = link::open_session(&args.team.link_config(link::Mode::Client)).await?;
-    let (_stop, shutdown) = tokio::sync::watch::channel(false);
-    let summary = drone_agent::run(config, scenario, session, clock, shutdown).await?;
+    let config = drone_agent::DroneRunConfig {
+        mission_epoch_ms: clock.epoch_unix_ms(),
+        ..config
+    };
+    let team = link::TeamSession::open(&args.team.link_config(link::Mode::Client)).await?;
+    let (stop, shutdown) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            let _ = stop.send(true);
+        }
+    });
+    let summary = drone_agent::run(config, scenario, team, clock, shutdown).await?;
     println!("{}", serde_json::to_string(&summary)?);
-    Ok(summary.all_acknowledged)
+    Ok(summary.delivered())
 }

@@ -1,20 +1,26 @@
-//! Map batches: publishing, re-fetching by id, and catching up on the walker.
+//! Map batches: publishing, re-fetching by id, snapshots, and catching up on the walker.
 //!
 //! The server publishes each [`MapBatch`] as chunks on
-//! `tandem/<team>/server/map_batch` (`Block`, `DataLow`) followed by a small express
-//! [`BatchAnnounce`] on `tandem/<team>/server/batch_announce`, which it repeats
-//! periodically. Batches are not acknowledged: a walker that misses one (late start,
-//! partition, dropped chunk) notices a gap in the `base` chain or a newer announced id
-//! and fetches what it lacks from the queryable on `tandem/<team>/server/batches/*`
-//! ([`serve_batches`], [`fetch_batch`]); [`BatchFollower`] does that bookkeeping.
+//! `tandem/<team>/server/map_batch` (`Block`, `DataLow`) and announces the newest id
+//! every second on `tandem/<team>/server/batch_announce` (small, express). Batches are not
+//! acknowledged: a walker that misses one (late start, partition, dropped chunk) notices a
+//! gap in the `base` chain or a newer announced id and fetches what it lacks from the
+//! queryable on `tandem/<team>/server/batches/*` ([`serve_batches`], [`fetch_batch`]). A
+//! walker that starts late, restarts, or is many batches behind fetches one snapshot
+//! instead ([`fetch_snapshot`]: the whole served map as one batch with no base, at the id
+//! it is current to) and follows the live batches from there. [`BatchFollower`] does that
+//! bookkeeping; [`follow_batches`] runs it on a task of its own, and reports a stalled
+//! session when the server's announcements stop.
 
 use crate::LinkError;
 use crate::blocking::off_workers;
 use crate::reliable::lock;
+use crate::team_session::TeamSession;
 use protocol::keys::{self, BatchQuery};
 use protocol::{
-    BatchAnnounce, BatchId, Chunk, ChunkOutcome, MapBatch, Reassembler, ReassemblerLimits, Seq,
-    StreamKind, TeamId, decode, encode, split,
+    BatchAnnounce, BatchId, CellWire, Chunk, ChunkOutcome, GridGeometryWire, LandmarkWire,
+    MapBatch, Reassembler, ReassemblerLimits, RobotId, Seq, StreamKind, TeamId,
+    TrajectoryCorrection, decode, encode, split,
 };
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, RwLock};
@@ -47,6 +53,87 @@ pub trait BatchStore: Send + Sync + 'static {
     fn batch(&self, id: BatchId) -> Result<Option<MapBatch>, StoreError>;
     /// The newest batch id, `None` before the first batch.
     fn latest(&self) -> Result<Option<BatchId>, StoreError>;
+    /// The whole served map as one batch (see [`ServedMap::snapshot`]); `None` before
+    /// the first batch.
+    fn snapshot(&self) -> Result<Option<MapBatch>, StoreError>;
+}
+
+/// What a walker holds after applying every batch in chain order, kept up to date batch
+/// by batch, so that it can be served as one snapshot.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ServedMap {
+    latest: Option<BatchId>,
+    stamp_secs: f64,
+    geometry: Option<GridGeometryWire>,
+    /// Height and variance per cell of `geometry`, NaN where nothing was served.
+    cells: Vec<(f32, f32)>,
+    landmarks: BTreeMap<u64, LandmarkWire>,
+    corrections: BTreeMap<RobotId, TrajectoryCorrection>,
+    complete: bool,
+}
+
+impl ServedMap {
+    /// Applies the next batch of the chain. A batch without a base starts over (it is
+    /// the whole map since the empty one), as does one on another grid.
+    pub fn apply(&mut self, batch: &MapBatch) {
+        let cell_count = batch.geometry.cols as usize * batch.geometry.rows as usize;
+        if batch.base.is_none() || self.geometry != Some(batch.geometry) {
+            self.cells = vec![(f32::NAN, f32::NAN); cell_count];
+            self.landmarks.clear();
+            self.corrections.clear();
+            self.complete = false;
+            self.geometry = Some(batch.geometry);
+        }
+        for cell in &batch.cells {
+            if let Some(slot) = self.cells.get_mut(cell.index as usize) {
+                *slot = (cell.height_m, cell.variance_m2);
+            }
+        }
+        for id in &batch.removed_landmarks {
+            self.landmarks.remove(id);
+        }
+        for landmark in &batch.landmarks {
+            self.landmarks.insert(landmark.id, *landmark);
+        }
+        for correction in &batch.corrections {
+            self.corrections
+                .insert(correction.robot.clone(), correction.clone());
+        }
+        self.complete |= batch.complete;
+        self.stamp_secs = batch.stamp_secs;
+        self.latest = Some(batch.batch);
+    }
+
+    /// The newest batch applied.
+    pub fn latest(&self) -> Option<BatchId> {
+        self.latest
+    }
+
+    /// Everything served so far as one batch: the newest id, no base (a walker applies it
+    /// whatever it holds), every served cell, landmark and correction.
+    pub fn snapshot(&self) -> Option<MapBatch> {
+        Some(MapBatch {
+            batch: self.latest?,
+            base: None,
+            stamp_secs: self.stamp_secs,
+            geometry: self.geometry?,
+            cells: self
+                .cells
+                .iter()
+                .enumerate()
+                .filter(|(_, (h, _))| !h.is_nan())
+                .map(|(index, &(height_m, variance_m2))| CellWire {
+                    index: index as u32,
+                    height_m,
+                    variance_m2,
+                })
+                .collect(),
+            complete: self.complete,
+            landmarks: self.landmarks.values().copied().collect(),
+            removed_landmarks: Vec::new(),
+            corrections: self.corrections.values().cloned().collect(),
+        })
+    }
 }
 
 /// An in-memory [`BatchStore`] (for tests and for servers that persist elsewhere).
@@ -57,31 +144,45 @@ pub struct MemoryBatchStore {
 
 impl MemoryBatchStore {
     pub fn insert(&self, batch: MapBatch) {
+        self.write().insert(batch.batch, batch);
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, BTreeMap<BatchId, MapBatch>> {
+        self.batches
+            .read()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn write(&self) -> std::sync::RwLockWriteGuard<'_, BTreeMap<BatchId, MapBatch>> {
         self.batches
             .write()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .insert(batch.batch, batch);
     }
 }
 
 impl BatchStore for MemoryBatchStore {
     fn batch(&self, id: BatchId) -> Result<Option<MapBatch>, StoreError> {
-        Ok(self
-            .batches
-            .read()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .get(&id)
-            .cloned())
+        Ok(self.read().get(&id).cloned())
     }
 
     fn latest(&self) -> Result<Option<BatchId>, StoreError> {
-        Ok(self
-            .batches
-            .read()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .keys()
-            .next_back()
-            .copied())
+        Ok(self.read().keys().next_back().copied())
+    }
+
+    /// Folds the chain that ends at the newest batch.
+    fn snapshot(&self) -> Result<Option<MapBatch>, StoreError> {
+        let batches = self.read();
+        let mut chain = Vec::new();
+        let mut next = batches.keys().next_back().copied();
+        while let Some(batch) = next.and_then(|id| batches.get(&id)) {
+            chain.push(batch);
+            next = batch.base;
+        }
+        let mut served = ServedMap::default();
+        for batch in chain.into_iter().rev() {
+            served.apply(batch);
+        }
+        Ok(served.snapshot())
     }
 }
 
@@ -98,27 +199,41 @@ pub struct BatchServer {
     _task: AbortOnDropHandle<()>,
 }
 
-/// Answers `tandem/<team>/server/batches/<id>` and `.../latest` from `store`: the batch
-/// as chunk replies, or an error reply `not_found`.
+/// Queries answered at once; more wait in the queryable's queue (and beyond it are
+/// dropped by Zenoh), so a burst of queries costs a bounded number of tasks.
+const ANSWER_WORKERS: usize = 4;
+
+/// Answers `tandem/<team>/server/batches/<id>`, `.../latest` and `.../snapshot` from
+/// `store`: the batch as chunk replies, or an error reply `not_found`. A few workers
+/// answer side by side, so a reply blocked towards a partitioned walker does not hold up
+/// the others.
 pub async fn serve_batches(
     session: &Session,
     team: &TeamId,
     store: Arc<dyn BatchStore>,
 ) -> Result<BatchServer, LinkError> {
-    let queryable = session
-        .declare_queryable(keys::batches_queryable(team))
-        .with(FifoChannel::new(QUERY_QUEUE))
-        .await?;
+    let queryable = Arc::new(
+        session
+            .declare_queryable(keys::batches_queryable(team))
+            .with(FifoChannel::new(QUERY_QUEUE))
+            .await?,
+    );
+    let snapshots = Arc::new(Mutex::new(None::<(BatchId, Arc<Vec<ZBytes>>)>));
     let task = tokio::spawn(async move {
-        while let Ok(query) = queryable.recv_async().await {
-            // Each answer on its own task: a reply blocked towards a partitioned walker
-            // must not hold up the others.
-            let store = store.clone();
+        let workers = (0..ANSWER_WORKERS).map(|_| {
+            let (queryable, store, snapshots) =
+                (queryable.clone(), store.clone(), snapshots.clone());
             tokio::spawn(async move {
-                if let Err(e) = answer(&query, store.as_ref()).await {
-                    tracing::warn!(selector = %query.selector(), "batch query not answered: {e}");
+                while let Ok(query) = queryable.recv_async().await {
+                    if let Err(e) = answer(&query, store.as_ref(), &snapshots).await {
+                        tracing::warn!(selector = %query.selector(), "batch query not answered: {e}");
+                    }
                 }
-            });
+            })
+        });
+        let workers: Vec<_> = workers.map(AbortOnDropHandle::new).collect();
+        for worker in workers {
+            let _ = worker.await;
         }
     });
     Ok(BatchServer {
@@ -126,34 +241,66 @@ pub async fn serve_batches(
     })
 }
 
-async fn answer(query: &Query, store: &dyn BatchStore) -> Result<(), LinkError> {
+type SnapshotCache = Mutex<Option<(BatchId, Arc<Vec<ZBytes>>)>>;
+
+async fn answer(
+    query: &Query,
+    store: &dyn BatchStore,
+    snapshots: &SnapshotCache,
+) -> Result<(), LinkError> {
+    let remote = |e: StoreError| LinkError::Remote(e.to_string());
     let Some(what) = keys::parse_batch_query(query.key_expr().as_str()) else {
         query.reply_err("bad batch query").await?;
         return Ok(());
     };
     let id = match what {
         BatchQuery::Id(id) => Some(id),
-        BatchQuery::Latest => store
-            .latest()
-            .map_err(|e| LinkError::Remote(e.to_string()))?,
+        BatchQuery::Latest => store.latest().map_err(remote)?,
+        BatchQuery::Snapshot => None,
     };
-    let batch = match id {
-        Some(id) => store
-            .batch(id)
-            .map_err(|e| LinkError::Remote(e.to_string()))?,
-        None => None,
+    let frames = match (what, id) {
+        (BatchQuery::Snapshot, _) => snapshot_frames(store, snapshots)?,
+        (_, Some(id)) => match store.batch(id).map_err(remote)? {
+            Some(batch) => Some(Arc::new(batch_frames(&batch)?)),
+            None => None,
+        },
+        (_, None) => None,
     };
     let query = query.clone();
-    let Some(batch) = batch else {
+    let Some(frames) = frames else {
         return off_workers(move || query.reply_err(NOT_FOUND).wait()).await;
     };
-    let frames = batch_frames(&batch)?;
     off_workers(move || {
         frames
-            .into_iter()
-            .try_for_each(|frame| query.reply(query.key_expr().clone(), frame).wait())
+            .iter()
+            .try_for_each(|frame| query.reply(query.key_expr().clone(), frame.clone()).wait())
     })
     .await
+}
+
+/// The snapshot's frames, built once per newest batch id and shared by every walker
+/// that asks for it until the next batch.
+fn snapshot_frames(
+    store: &dyn BatchStore,
+    cache: &SnapshotCache,
+) -> Result<Option<Arc<Vec<ZBytes>>>, LinkError> {
+    let latest = store
+        .latest()
+        .map_err(|e| LinkError::Remote(e.to_string()))?;
+    if let Some((id, frames)) = lock(cache).as_ref()
+        && Some(*id) == latest
+    {
+        return Ok(Some(frames.clone()));
+    }
+    let Some(snapshot) = store
+        .snapshot()
+        .map_err(|e| LinkError::Remote(e.to_string()))?
+    else {
+        return Ok(None);
+    };
+    let frames = Arc::new(batch_frames(&snapshot)?);
+    *lock(cache) = Some((snapshot.batch, frames.clone()));
+    Ok(Some(frames))
 }
 
 /// Fetches batch `id`. `Ok(None)`: the server has no such batch.
@@ -178,6 +325,24 @@ pub async fn fetch_batch(
         Some(b) if b.batch != id => Err(LinkError::IncompleteReply),
         other => Ok(other),
     }
+}
+
+/// Fetches the whole served map as one batch; `Ok(None)` before the first batch.
+pub async fn fetch_snapshot(
+    session: &Session,
+    team: &TeamId,
+    timeout: Duration,
+) -> Result<Option<MapBatch>, LinkError> {
+    let snapshot = fetch(session, team, BatchQuery::Snapshot, timeout).await?;
+    if let Some(s) = &snapshot {
+        tracing::info!(
+            batch = s.batch.0,
+            cells = s.cells.len(),
+            landmarks = s.landmarks.len(),
+            "map snapshot fetched"
+        );
+    }
+    Ok(snapshot)
 }
 
 /// Fetches the newest batch; `Ok(None)` before the first one.
@@ -366,9 +531,8 @@ async fn announce_loop(
     let mut ticker = tokio::time::interval(period.max(Duration::from_millis(10)));
     loop {
         ticker.tick().await;
-        let Some(latest) = *lock(&latest) else {
-            continue;
-        };
+        // Announced before the first batch too: a walker hears the server is there.
+        let latest = *lock(&latest);
         let result = match encode(&BatchAnnounce { latest }) {
             Ok(bytes) => announce.put(bytes).await.map_err(LinkError::from),
             Err(e) => Err(e.into()),
@@ -383,16 +547,15 @@ async fn announce_loop(
 #[derive(Debug, Clone, PartialEq)]
 pub enum BatchEvent {
     Batch(MapBatch),
-    Announce(BatchId),
+    /// The newest batch id (`None`: the server has published none yet).
+    Announce(Option<BatchId>),
 }
 
 /// Live batches and announcements, decoded and validated (invalid data is logged and
-/// dropped).
+/// dropped), on whichever session the team uses now.
 pub struct BatchSubscriber {
     events: mpsc::Receiver<BatchEvent>,
-    _intake_task: AbortOnDropHandle<()>,
-    _batches: Subscriber<()>,
-    _announces: Subscriber<()>,
+    _task: AbortOnDropHandle<()>,
 }
 
 impl BatchSubscriber {
@@ -401,15 +564,44 @@ impl BatchSubscriber {
     }
 }
 
-/// Subscribes to a team's batches and announcements. `queue` bounds the samples held
-/// between Zenoh and the decoder; a dropped sample is repaired by [`BatchFollower`].
+/// Subscribes to a team's batches and announcements, and again on every session that
+/// replaces the current one. `queue` bounds the samples held between Zenoh and the
+/// decoder; a dropped sample is repaired by [`BatchFollower`].
 pub async fn subscribe_batches(
-    session: &Session,
-    team: &TeamId,
+    team: &TeamSession,
+    team_id: &TeamId,
     queue: usize,
 ) -> Result<BatchSubscriber, LinkError> {
-    let (raw_tx, mut raw_rx) = mpsc::channel::<Vec<u8>>(queue.max(1));
+    let (raw_tx, raw_rx) = mpsc::channel::<Vec<u8>>(queue.max(1));
     let (event_tx, events) = mpsc::channel(queue.max(1));
+    let mut sessions = team.watch();
+    let session = sessions.borrow_and_update().0.clone();
+    let mut subscribers = declare_batch_subscribers(&session, team_id, &raw_tx, &event_tx).await?;
+    let team_id = team_id.clone();
+    let task = AbortOnDropHandle::new(tokio::spawn(async move {
+        let intake = AbortOnDropHandle::new(tokio::spawn(batch_intake(raw_rx, event_tx.clone())));
+        while sessions.changed().await.is_ok() {
+            let session = sessions.borrow_and_update().0.clone();
+            match declare_batch_subscribers(&session, &team_id, &raw_tx, &event_tx).await {
+                Ok(new) => subscribers = new,
+                Err(e) => tracing::warn!("subscribing to batches on the new session failed: {e}"),
+            }
+        }
+        drop((subscribers, intake));
+    }));
+    Ok(BatchSubscriber {
+        events,
+        _task: task,
+    })
+}
+
+async fn declare_batch_subscribers(
+    session: &Session,
+    team: &TeamId,
+    raw_tx: &mpsc::Sender<Vec<u8>>,
+    event_tx: &mpsc::Sender<BatchEvent>,
+) -> Result<[Subscriber<()>; 2], LinkError> {
+    let raw_tx = raw_tx.clone();
     let batches = session
         .declare_subscriber(keys::server_stream(team, StreamKind::MapBatch))
         .callback(move |sample: Sample| {
@@ -434,36 +626,32 @@ pub async fn subscribe_batches(
             }
         })
         .await?;
-    let intake_task = AbortOnDropHandle::new(tokio::spawn(async move {
-        let mut reassembler = Reassembler::<()>::new(ReassemblerLimits::default());
-        while let Some(bytes) = raw_rx.recv().await {
-            let outcome = decode::<Chunk>(&bytes)
-                .map_err(LinkError::from)
-                .and_then(|chunk| Ok(reassembler.accept((), chunk, Instant::now())?));
-            let batch = match outcome {
-                Ok(ChunkOutcome::Complete(payload)) => decode::<MapBatch>(&payload),
-                Ok(_) => continue,
-                Err(e) => {
-                    tracing::warn!("invalid batch chunk dropped: {e}");
-                    continue;
-                }
-            };
-            match batch {
-                Ok(batch) => {
-                    if event_tx.send(BatchEvent::Batch(batch)).await.is_err() {
-                        return;
-                    }
-                }
-                Err(e) => tracing::warn!("invalid terrain batch dropped: {e}"),
+    Ok([batches, announces])
+}
+
+async fn batch_intake(mut raw_rx: mpsc::Receiver<Vec<u8>>, event_tx: mpsc::Sender<BatchEvent>) {
+    let mut reassembler = Reassembler::<()>::new(ReassemblerLimits::default());
+    while let Some(bytes) = raw_rx.recv().await {
+        let outcome = decode::<Chunk>(&bytes)
+            .map_err(LinkError::from)
+            .and_then(|chunk| Ok(reassembler.accept((), chunk, Instant::now())?));
+        let batch = match outcome {
+            Ok(ChunkOutcome::Complete(payload)) => decode::<MapBatch>(&payload),
+            Ok(_) => continue,
+            Err(e) => {
+                tracing::warn!("invalid batch chunk dropped: {e}");
+                continue;
             }
+        };
+        match batch {
+            Ok(batch) => {
+                if event_tx.send(BatchEvent::Batch(batch)).await.is_err() {
+                    return;
+                }
+            }
+            Err(e) => tracing::warn!("invalid terrain batch dropped: {e}"),
         }
-    }));
-    Ok(BatchSubscriber {
-        events,
-        _intake_task: intake_task,
-        _batches: batches,
-        _announces: announces,
-    })
+    }
 }
 
 /// Fetched batches a follower keeps for a catch-up that failed part way; beyond this the
@@ -475,14 +663,17 @@ const MAX_KEPT_FETCHES: usize = 256;
 ///
 /// A batch is applied when its `base` is at or before the applied one (`None`: a full
 /// batch since the empty map). Otherwise the missing bases are fetched until the chain
-/// reaches what was applied. Re-applying the cells of an older base is harmless: a later
-/// batch carries the newer values. What a failed catch-up fetched is kept, so a long
-/// chain over a poor link is fetched once, not from its start on every retry.
+/// reaches what was applied, or, when nothing was applied yet or more than
+/// `snapshot_after` batches are missing, one snapshot is fetched instead. Re-applying the
+/// cells of an older base is harmless: a later batch carries the newer values. What a
+/// failed catch-up fetched is kept, so a long chain over a poor link is fetched once, not
+/// from its start on every retry.
 pub struct BatchFollower {
-    session: Session,
-    team: TeamId,
+    team: TeamSession,
+    team_id: TeamId,
     applied: Option<BatchId>,
     fetch_timeout: Duration,
+    snapshot_after: u64,
     kept: BTreeMap<BatchId, MapBatch>,
     fetched: u32,
 }
@@ -490,16 +681,17 @@ pub struct BatchFollower {
 impl BatchFollower {
     /// `applied`: the last batch already applied (for example restored from disk).
     pub fn new(
-        session: Session,
-        team: TeamId,
+        team: TeamSession,
+        team_id: TeamId,
         applied: Option<BatchId>,
-        fetch_timeout: Duration,
+        options: &FeedOptions,
     ) -> Self {
         Self {
-            session,
             team,
+            team_id,
             applied,
-            fetch_timeout,
+            fetch_timeout: options.fetch_timeout,
+            snapshot_after: options.snapshot_after_missed,
             kept: BTreeMap::new(),
             fetched: 0,
         }
@@ -509,7 +701,7 @@ impl BatchFollower {
         self.applied
     }
 
-    /// Batches fetched from the server so far (not heard live).
+    /// Batches and snapshots fetched from the server so far (not heard live).
     pub fn fetched(&self) -> u32 {
         self.fetched
     }
@@ -520,7 +712,15 @@ impl BatchFollower {
         if self.is_applied(batch.batch) {
             return Ok(Vec::new());
         }
-        self.catch_up(batch).await
+        let mut applied = Vec::new();
+        if batch.base.is_some() && self.wants_snapshot(batch.batch) {
+            applied.extend(self.snapshot().await?);
+            if self.is_applied(batch.batch) {
+                return Ok(applied);
+            }
+        }
+        applied.extend(self.catch_up(batch).await?);
+        Ok(applied)
     }
 
     /// The server announced `latest`: fetches and returns what is missing, oldest first.
@@ -528,15 +728,24 @@ impl BatchFollower {
         if self.is_applied(latest) {
             return Ok(Vec::new());
         }
+        let mut applied = Vec::new();
+        if self.wants_snapshot(latest) {
+            applied.extend(self.snapshot().await?);
+            if self.is_applied(latest) {
+                return Ok(applied);
+            }
+        }
         let newest = self.fetch(latest).await?;
-        self.catch_up(newest).await
+        applied.extend(self.catch_up(newest).await?);
+        Ok(applied)
     }
 
     /// Dispatches a [`BatchEvent`].
     pub async fn on_event(&mut self, event: BatchEvent) -> Result<Vec<MapBatch>, LinkError> {
         match event {
             BatchEvent::Batch(batch) => self.on_batch(batch).await,
-            BatchEvent::Announce(latest) => self.on_announce(latest).await,
+            BatchEvent::Announce(Some(latest)) => self.on_announce(latest).await,
+            BatchEvent::Announce(None) => Ok(Vec::new()),
         }
     }
 
@@ -545,11 +754,33 @@ impl BatchFollower {
         self.applied.is_some_and(|applied| id <= applied)
     }
 
+    fn wants_snapshot(&self, newest: BatchId) -> bool {
+        self.applied
+            .is_none_or(|applied| newest.0.saturating_sub(applied.0) > self.snapshot_after)
+    }
+
+    /// Fetches the snapshot; applies it unless it is older than what was applied.
+    async fn snapshot(&mut self) -> Result<Option<MapBatch>, LinkError> {
+        let (session, _) = self.team.current();
+        let Some(snapshot) = fetch_snapshot(&session, &self.team_id, self.fetch_timeout).await?
+        else {
+            return Ok(None);
+        };
+        self.fetched += 1;
+        if self.is_applied(snapshot.batch) {
+            return Ok(None);
+        }
+        self.applied = Some(snapshot.batch);
+        self.kept = self.kept.split_off(&BatchId(snapshot.batch.0 + 1));
+        Ok(Some(snapshot))
+    }
+
     async fn fetch(&mut self, id: BatchId) -> Result<MapBatch, LinkError> {
         if let Some(batch) = self.kept.remove(&id) {
             return Ok(batch);
         }
-        let batch = fetch_batch(&self.session, &self.team, id, self.fetch_timeout)
+        let (session, _) = self.team.current();
+        let batch = fetch_batch(&session, &self.team_id, id, self.fetch_timeout)
             .await?
             .ok_or(LinkError::MissingBatch(id))?;
         self.fetched += 1;
@@ -601,6 +832,11 @@ pub struct FeedOptions {
     pub announce_grace: Duration,
     /// Samples held between Zenoh and the follower.
     pub queue: usize,
+    /// More missing batches than this are replaced by one snapshot.
+    pub snapshot_after_missed: u64,
+    /// Silence of the server (it announces every second) after which the session is
+    /// reported stalled.
+    pub silence_limit: Duration,
 }
 
 impl Default for FeedOptions {
@@ -609,6 +845,8 @@ impl Default for FeedOptions {
             fetch_timeout: Duration::from_secs(5),
             announce_grace: Duration::from_millis(500),
             queue: 4096,
+            snapshot_after_missed: 8,
+            silence_limit: Duration::from_secs(15),
         }
     }
 }
@@ -617,8 +855,18 @@ impl Default for FeedOptions {
 /// them never waits on the network. Dropping it stops the task.
 pub struct BatchFeed {
     ready: mpsc::Receiver<MapBatch>,
-    fetched: Arc<std::sync::atomic::AtomicU32>,
+    status: Arc<FeedStatus>,
     _task: AbortOnDropHandle<()>,
+}
+
+/// What the feed has seen, for progress logs and the report.
+#[derive(Debug, Default)]
+struct FeedStatus {
+    fetched: std::sync::atomic::AtomicU32,
+    /// Announcements heard (any id, or none yet).
+    announces: std::sync::atomic::AtomicU64,
+    /// The newest id the server announced, +1 (0: none).
+    announced: std::sync::atomic::AtomicU64,
 }
 
 impl BatchFeed {
@@ -627,38 +875,52 @@ impl BatchFeed {
         self.ready.recv().await
     }
 
-    /// Batches fetched from the server so far (not heard live).
+    /// Batches and snapshots fetched from the server so far (not heard live).
     pub fn fetched(&self) -> u32 {
-        self.fetched.load(std::sync::atomic::Ordering::Relaxed)
+        self.status
+            .fetched
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Whether the server has been heard at all (its announcements).
+    pub fn server_heard(&self) -> bool {
+        self.status
+            .announces
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
+    }
+
+    /// The newest batch id the server announced.
+    pub fn announced(&self) -> Option<BatchId> {
+        let raw = self
+            .status
+            .announced
+            .load(std::sync::atomic::Ordering::Relaxed);
+        raw.checked_sub(1).map(BatchId)
     }
 }
 
 /// Follows a team's batches from `applied` on (see [`BatchFollower`]).
 pub async fn follow_batches(
-    session: &Session,
-    team: &TeamId,
+    team: &TeamSession,
+    team_id: &TeamId,
     applied: Option<BatchId>,
     options: FeedOptions,
 ) -> Result<BatchFeed, LinkError> {
-    let events = subscribe_batches(session, team, options.queue).await?;
-    let follower = BatchFollower::new(
-        session.clone(),
-        team.clone(),
-        applied,
-        options.fetch_timeout,
-    );
+    let events = subscribe_batches(team, team_id, options.queue).await?;
+    let follower = BatchFollower::new(team.clone(), team_id.clone(), applied, &options);
     let (ready_tx, ready) = mpsc::channel(options.queue.max(1));
-    let fetched = Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let status = Arc::new(FeedStatus::default());
     let task = AbortOnDropHandle::new(tokio::spawn(feed_loop(
         events,
         follower,
         ready_tx,
-        fetched.clone(),
-        options.announce_grace,
+        status.clone(),
+        options,
     )));
     Ok(BatchFeed {
         ready,
-        fetched,
+        status,
         _task: task,
     })
 }
@@ -668,43 +930,76 @@ enum FeedStep {
     Event(BatchEvent),
     /// An announced id did not arrive live within the grace: fetch it.
     FetchAnnounced(BatchId),
+    /// Time to look at how long the server has been silent.
+    Tick,
 }
 
 async fn feed_loop(
     mut events: BatchSubscriber,
     mut follower: BatchFollower,
     ready: mpsc::Sender<MapBatch>,
-    fetched: Arc<std::sync::atomic::AtomicU32>,
-    grace: Duration,
+    status: Arc<FeedStatus>,
+    options: FeedOptions,
 ) {
+    use std::sync::atomic::Ordering::Relaxed;
     // The newest announced id not yet applied, and when to stop waiting for it live (the
     // first deadline stands, so steady announcements cannot postpone the fetch).
     let mut awaited: Option<(BatchId, tokio::time::Instant)> = None;
+    let mut last_heard = tokio::time::Instant::now();
     loop {
+        let tick = tokio::time::sleep(Duration::from_secs(1));
         let step = match awaited {
             Some((id, due)) => tokio::select! {
                 event = events.recv() => event.map(FeedStep::Event),
                 () = tokio::time::sleep_until(due) => Some(FeedStep::FetchAnnounced(id)),
+                () = tick => Some(FeedStep::Tick),
             },
-            None => events.recv().await.map(FeedStep::Event),
+            None => tokio::select! {
+                event = events.recv() => event.map(FeedStep::Event),
+                () = tick => Some(FeedStep::Tick),
+            },
         };
         let result = match step {
             None => return,
+            Some(FeedStep::Tick) => {
+                let silent = last_heard.elapsed();
+                if silent > options.silence_limit {
+                    last_heard = tokio::time::Instant::now();
+                    let (_, generation) = follower.team.current();
+                    follower.team.report_stall(
+                        generation,
+                        format!(
+                            "no batch announcement from the map-server for {:.0} s",
+                            silent.as_secs_f64()
+                        ),
+                    );
+                }
+                continue;
+            }
             Some(FeedStep::Event(BatchEvent::Announce(id))) => {
+                last_heard = tokio::time::Instant::now();
+                status.announces.fetch_add(1, Relaxed);
+                let Some(id) = id else { continue };
+                status.announced.fetch_max(id.0 + 1, Relaxed);
                 if !follower.is_applied(id) {
-                    let due =
-                        awaited.map_or_else(|| tokio::time::Instant::now() + grace, |(_, due)| due);
+                    let due = awaited.map_or_else(
+                        || tokio::time::Instant::now() + options.announce_grace,
+                        |(_, due)| due,
+                    );
                     awaited = Some((awaited.map_or(id, |(a, _)| a.max(id)), due));
                 }
                 continue;
             }
-            Some(FeedStep::Event(BatchEvent::Batch(batch))) => follower.on_batch(batch).await,
+            Some(FeedStep::Event(BatchEvent::Batch(batch))) => {
+                last_heard = tokio::time::Instant::now();
+                follower.on_batch(batch).await
+            }
             Some(FeedStep::FetchAnnounced(id)) => {
                 awaited = None;
                 follower.on_announce(id).await
             }
         };
-        fetched.store(follower.fetched(), std::sync::atomic::Ordering::Relaxed);
+        status.fetched.store(follower.fetched(), Relaxed);
         if awaited.is_some_and(|(id, _)| follower.is_applied(id)) {
             awaited = None;
         }

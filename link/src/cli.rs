@@ -54,6 +54,31 @@ pub struct TeamArgs {
     /// one simulated time. Default: when this process starts.
     #[arg(long = "epoch-unix-s")]
     pub epoch_unix_s: Option<f64>,
+    /// Longest wall time any wait may take without progress (for the map, a first
+    /// localization, acknowledgements, a first peer) before the program gives up on it,
+    /// says what never came and exits 1.
+    #[arg(long = "wait-limit-s", default_value_t = 300.0)]
+    pub wait_limit_s: f64,
+}
+
+/// Where a robot keeps what it has not had acknowledged.
+#[derive(Debug, Clone, clap::Args)]
+pub struct OutboxArgs {
+    /// The robot's outbox (a redb file): every message not yet acknowledged, resent by
+    /// the next start with the same file. Default: `<state>/<team>/<robot>/outbox.redb`,
+    /// where `<state>` is `$TANDEM_STATE_DIR`, else `$XDG_STATE_HOME/tandem`, else
+    /// `~/.local/state/tandem`.
+    #[arg(long, value_name = "FILE")]
+    pub outbox: Option<std::path::PathBuf>,
+}
+
+impl OutboxArgs {
+    /// The outbox file for `robot` of `team`.
+    pub fn path(&self, team: &str, robot: &str) -> std::path::PathBuf {
+        self.outbox
+            .clone()
+            .unwrap_or_else(|| crate::outbox::default_outbox_path(team, robot))
+    }
 }
 
 impl TeamArgs {
@@ -67,6 +92,18 @@ impl TeamArgs {
             mode,
             listen: self.listen.clone(),
             connect: self.connect.clone(),
+        }
+    }
+
+    /// `--wait-limit-s` as a duration.
+    pub fn wait_limit(&self) -> Result<Duration, LinkError> {
+        if self.wait_limit_s.is_finite() && self.wait_limit_s > 0.0 {
+            Ok(Duration::from_secs_f64(self.wait_limit_s))
+        } else {
+            Err(LinkError::Config(format!(
+                "--wait-limit-s {} is not a positive number of seconds",
+                self.wait_limit_s
+            )))
         }
     }
 

@@ -41,6 +41,14 @@ impl Clock {
         self.rate
     }
 
+    /// When this clock reads 0, UNIX milliseconds: what identifies a mission whose
+    /// programs share one epoch.
+    pub fn epoch_unix_ms(&self) -> u64 {
+        self.epoch
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+    }
+
     /// Current time in seconds; negative before a scaled clock's epoch.
     pub fn now_secs(&self) -> f64 {
         let wall = match SystemTime::now().duration_since(self.epoch) {

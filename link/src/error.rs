@@ -26,6 +26,8 @@ pub enum LinkError {
     MissingBatch(BatchId),
     #[error("a blocking zenoh call did not complete: {0}")]
     Blocking(String),
+    #[error(transparent)]
+    Outbox(#[from] crate::outbox::OutboxError),
     #[error("clock rate must be finite and > 0, got {0}")]
     BadClockRate(f64),
 }

@@ -3,9 +3,13 @@
 //! - [`session`]: opening a session on explicit TCP endpoints (no multicast scouting);
 //!   the map-server runs in router mode, robots connect to it as clients.
 //! - [`clock`]: wall or scaled simulation time, shared by processes given one epoch.
+//! - [`team_session`]: the current session, reopened when a stream finds it carrying
+//!   nothing.
+//! - [`outbox`]: a robot's unacknowledged messages on its own disk.
 //! - [`reliable`]: an acknowledged, chunked, deduplicated stream for data that must
-//!   arrive (depth batches, terrain patches), with resends after loss, partition or a
-//!   late or restarted receiver.
+//!   arrive (depth batches, terrain patches, keyframes), with a congestion window,
+//!   resends after loss, partition or a late or restarted receiver, and acks only for
+//!   what the receiver has made durable.
 //! - [`batches`]: map batches: publishing, a queryable for "send me batch N again", and a
 //!   walker-side feed that catches up on missed batches in order on a task of its own.
 //! - [`telemetry`]: small droppable pose messages.
@@ -23,20 +27,25 @@ mod blocking;
 pub mod cli;
 pub mod clock;
 mod error;
+pub mod outbox;
 pub mod reliable;
 pub mod session;
+pub mod team_session;
 pub mod telemetry;
+pub mod wait;
 
 pub use batches::{
     BatchEvent, BatchFeed, BatchFollower, BatchPublisher, BatchPublisherOptions, BatchServer,
-    BatchStore, BatchSubscriber, FeedOptions, MemoryBatchStore, StoreError, fetch_batch,
-    fetch_latest_batch, follow_batches, serve_batches, subscribe_batches,
+    BatchStore, BatchSubscriber, FeedOptions, MemoryBatchStore, ServedMap, StoreError, fetch_batch,
+    fetch_latest_batch, fetch_snapshot, follow_batches, serve_batches, subscribe_batches,
 };
 pub use clock::Clock;
 pub use error::LinkError;
+pub use outbox::{Outbox, OutboxError};
 pub use reliable::{
-    Received, ReceiverOptions, ReceiverStats, ReliableReceiver, ReliableSender, SenderOptions,
-    StreamKeys, StreamSelector, StreamStats,
+    Drained, Received, ReceiverOptions, ReceiverStats, ReliableReceiver, ReliableSender, SendError,
+    SenderOptions, StreamKeys, StreamSelector, StreamStats,
 };
 pub use session::{LinkConfig, Mode, open_session};
+pub use team_session::TeamSession;
 pub use telemetry::{TelemetryPublisher, TelemetrySubscriber};

@@ -2,37 +2,41 @@
 //! `Priority::Data`. A lost one is replaced by the next.
 
 use crate::LinkError;
+use crate::team_session::TeamSession;
 use protocol::{WireMessage, decode, encode};
 use std::marker::PhantomData;
 use tokio::sync::mpsc;
 use zenoh::Session;
-use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::pubsub::Subscriber;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 
-/// Publishes telemetry messages of type `M` on one key.
+/// Publishes telemetry messages of type `M` on one key, on whichever session the team
+/// uses now (a put per message: at a few hertz a declared publisher saves nothing).
 pub struct TelemetryPublisher<M> {
-    publisher: Publisher<'static>,
+    team: TeamSession,
+    key: String,
     _message: PhantomData<fn(M)>,
 }
 
 impl<M: WireMessage> TelemetryPublisher<M> {
-    pub async fn new(session: &Session, key: String) -> Result<Self, LinkError> {
-        let publisher = session
-            .declare_publisher(key)
-            .congestion_control(CongestionControl::Drop)
-            .priority(Priority::Data)
-            .express(true)
-            .await?;
-        Ok(Self {
-            publisher,
+    pub fn new(team: &TeamSession, key: String) -> Self {
+        Self {
+            team: team.clone(),
+            key,
             _message: PhantomData,
-        })
+        }
     }
 
     /// Encodes and puts `message`; never blocks on congestion (Zenoh drops instead).
     pub async fn publish(&self, message: &M) -> Result<(), LinkError> {
-        self.publisher.put(encode(message)?).await?;
+        let (session, _) = self.team.current();
+        session
+            .put(&self.key, encode(message)?)
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::Data)
+            .express(true)
+            .await?;
         Ok(())
     }
 }

@@ -10,12 +10,11 @@ use protocol::{
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
-use zenoh::Session;
 
 struct Team {
-    router: Session,
-    drone: Session,
-    walker: Session,
+    router: TeamSession,
+    drone: TeamSession,
+    walker: TeamSession,
 }
 
 fn free_port() -> u16 {
@@ -28,20 +27,23 @@ fn free_port() -> u16 {
 
 async fn team() -> Team {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
-    let drone = open_session(&LinkConfig::client(&endpoint)).await.unwrap();
-    let walker = open_session(&LinkConfig::client(&endpoint)).await.unwrap();
+    let open = |config: LinkConfig| async move {
+        TeamSession::fixed(open_session(&config).await.unwrap())
+    };
     Team {
-        router,
-        drone,
-        walker,
+        router: open(LinkConfig::router(&endpoint)).await,
+        drone: open(LinkConfig::client(&endpoint)).await,
+        walker: open(LinkConfig::client(&endpoint)).await,
     }
 }
 
 /// A publisher on `key` from `session`, once `session` knows a subscriber for it (a
 /// client drops puts for keys it knows no subscriber of).
-async fn matched_publisher(session: &Session, key: String) -> zenoh::pubsub::Publisher<'static> {
-    let publisher = session.declare_publisher(key).await.unwrap();
+async fn matched_publisher(
+    session: &TeamSession,
+    key: String,
+) -> zenoh::pubsub::Publisher<'static> {
+    let publisher = session.current().0.declare_publisher(key).await.unwrap();
     for _ in 0..100 {
         if publisher.matching_status().await.unwrap().matching() {
             return publisher;
@@ -102,21 +104,38 @@ fn depth(tag: u32, n: usize) -> DepthBatch {
 }
 
 fn fast_sender() -> SenderOptions {
-    SenderOptions {
-        ack_timeout: Duration::from_millis(200),
-        max_backoff: Duration::from_millis(800),
-        ..SenderOptions::default()
-    }
+    let mut options = SenderOptions::default();
+    options.core.window.min_rto = Duration::from_millis(200);
+    options.core.window.max_rto = Duration::from_millis(800);
+    options
 }
 
+async fn sender(team: &TeamSession) -> ReliableSender<DepthBatch> {
+    ReliableSender::open(
+        team,
+        drone_keys(),
+        Outbox::in_memory().unwrap(),
+        fast_sender(),
+    )
+    .await
+    .unwrap()
+}
+
+/// The next delivered message, acknowledged as a durable consumer would.
 async fn recv_within<M: protocol::WireMessage + Sequenced + Send + 'static>(
     rx: &mut ReliableReceiver<M>,
     timeout: Duration,
 ) -> Option<Received<M>> {
-    tokio::time::timeout(timeout, rx.recv())
+    let received = tokio::time::timeout(timeout, rx.recv())
         .await
         .ok()
-        .flatten()
+        .flatten()?;
+    rx.acknowledge(&received.robot, received.seq);
+    Some(received)
+}
+
+async fn drained(tx: &ReliableSender<DepthBatch>, limit: Duration) -> bool {
+    tx.drain(limit, Duration::from_secs(1)).await.complete
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -126,9 +145,7 @@ async fn delivers_200_messages_including_2mb_chunked_ones() {
         ReliableReceiver::<DepthBatch>::new(&team.router, all_depth(), ReceiverOptions::default())
             .await
             .unwrap();
-    let tx = ReliableSender::<DepthBatch>::new(&team.drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let tx = sender(&team.drone).await;
 
     // Every 25th message is ~2 MB (175 000 points × 12 bytes): 64 chunks.
     let sizes: Vec<usize> = (0..200)
@@ -146,7 +163,7 @@ async fn delivers_200_messages_including_2mb_chunked_ones() {
     });
     let mut sent = BTreeMap::new();
     for (tag, &n) in sizes.iter().enumerate() {
-        let seq = tx.send(depth(tag as u32, n)).await.unwrap();
+        let seq = tx.try_send(depth(tag as u32, n)).unwrap();
         sent.insert(seq, (tag as u32, n));
     }
     let (got, rx) = receiving.await.unwrap();
@@ -157,7 +174,7 @@ async fn delivers_200_messages_including_2mb_chunked_ones() {
         assert_eq!(got.get(seq), Some(&expected));
     }
     assert!(
-        tx.flush(Duration::from_secs(5)).await,
+        drained(&tx, Duration::from_secs(5)).await,
         "unacked: {}",
         tx.unacked_count()
     );
@@ -179,7 +196,7 @@ async fn delivers_200_messages_including_2mb_chunked_ones() {
             .sum::<u64>();
     }
     let stats = tx.stats();
-    assert_eq!((stats.messages, stats.acked, stats.dropped), (200, 200, 0));
+    assert_eq!((stats.messages, stats.acked, stats.given_up), (200, 200, 0));
     assert!(
         stats.bytes >= first_send_bytes,
         "{stats:?} vs {first_send_bytes}"
@@ -197,13 +214,11 @@ async fn injected_duplicates_are_delivered_once() {
         ReliableReceiver::<DepthBatch>::new(&team.router, all_depth(), ReceiverOptions::default())
             .await
             .unwrap();
-    let tx = ReliableSender::<DepthBatch>::new(&team.drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let tx = sender(&team.drone).await;
     let mut sent = Vec::new();
     for tag in 0..30 {
         let n = if tag == 7 { 40_000 } else { 10 };
-        let seq = tx.send(depth(tag, n)).await.unwrap();
+        let seq = tx.try_send(depth(tag, n)).unwrap();
         sent.push((seq, depth(tag, n)));
     }
     let mut got = BTreeMap::new();
@@ -213,7 +228,7 @@ async fn injected_duplicates_are_delivered_once() {
             .expect("message");
         assert!(got.insert(r.seq, r.message).is_none());
     }
-    assert!(tx.flush(Duration::from_secs(3)).await);
+    assert!(drained(&tx, Duration::from_secs(3)).await);
 
     // Replay raw frames of already-delivered messages (a chunked one included) from
     // another session, as a duplicating network or a confused sender would.
@@ -238,17 +253,14 @@ async fn injected_duplicates_are_delivered_once() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn late_receiver_gets_everything_the_sender_kept() {
     let team = team().await;
-    let tx = ReliableSender::<DepthBatch>::new(&team.drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let tx = sender(&team.drone).await;
     for tag in 0..20 {
-        tx.send(depth(tag, if tag == 3 { 100_000 } else { 20 }))
-            .await
+        tx.try_send(depth(tag, if tag == 3 { 100_000 } else { 20 }))
             .unwrap();
     }
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!(tx.unacked_count(), 20);
-    assert!(!tx.flush(Duration::from_millis(100)).await);
+    assert!(!drained(&tx, Duration::from_millis(100)).await);
 
     // The receiver (on the other client, routed through the router) joins late.
     let selector = StreamSelector {
@@ -268,20 +280,21 @@ async fn late_receiver_gets_everything_the_sender_kept() {
     }
     tags.sort_unstable();
     assert_eq!(tags, (0..20).collect::<Vec<_>>());
-    assert!(tx.flush(Duration::from_secs(3)).await);
-    assert!(tx.stats().resends >= 20, "{:?}", tx.stats());
+    assert!(drained(&tx, Duration::from_secs(3)).await);
+    // Nothing went on the wire before the receiver was there (a client drops puts for
+    // keys nobody subscribes to), so the late receiver cost no flood of resends.
+    assert!(tx.stats().resends < 5, "{:?}", tx.stats());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_on_data_and_ack_keys_is_survived() {
+    link::cli::init_logging();
     let team = team().await;
     let mut rx =
         ReliableReceiver::<DepthBatch>::new(&team.router, all_depth(), ReceiverOptions::default())
             .await
             .unwrap();
-    let tx = ReliableSender::<DepthBatch>::new(&team.drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let tx = sender(&team.drone).await;
     let keys = drone_keys();
     let garbage: Vec<Vec<u8>> = vec![
         vec![],
@@ -319,7 +332,7 @@ async fn garbage_on_data_and_ack_keys_is_survived() {
         data.put(encode(&chunk).unwrap()).await.unwrap();
     }
     for tag in 0..10 {
-        tx.send(depth(tag, 100)).await.unwrap();
+        tx.try_send(depth(tag, 100)).unwrap();
     }
     let mut tags = Vec::new();
     while tags.len() < 10 {
@@ -331,7 +344,7 @@ async fn garbage_on_data_and_ack_keys_is_survived() {
     }
     tags.sort_unstable();
     assert_eq!(tags, (0..10).collect::<Vec<_>>());
-    assert!(tx.flush(Duration::from_secs(3)).await);
+    assert!(drained(&tx, Duration::from_secs(3)).await);
     // Refused: three undecodable samples, the chunk holding no depth batch, the spoofed
     // message. The chunk claiming 40 MiB waits as a partial until it goes stale.
     assert_eq!(rx.stats().rejected, 5, "{:?}", rx.stats());
@@ -380,16 +393,18 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
     let team = team().await;
     let timeout = Duration::from_secs(3);
     assert!(matches!(
-        fetch_batch(&team.walker, &team_id(), BatchId(1), timeout).await,
+        fetch_batch(&team.walker.current().0, &team_id(), BatchId(1), timeout).await,
         Err(LinkError::NoReply)
     ));
 
     let store = Arc::new(MemoryBatchStore::default());
-    let _server = serve_batches(&team.router, &team_id(), store.clone())
+    let router = team.router.current().0;
+    let walker = team.walker.current().0;
+    let _server = serve_batches(&router, &team_id(), store.clone())
         .await
         .unwrap();
     assert_eq!(
-        fetch_latest_batch(&team.walker, &team_id(), timeout)
+        fetch_latest_batch(&walker, &team_id(), timeout)
             .await
             .unwrap(),
         None
@@ -398,19 +413,19 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
         store.insert(batch(id));
     }
     assert_eq!(
-        fetch_batch(&team.walker, &team_id(), BatchId(4), timeout)
+        fetch_batch(&walker, &team_id(), BatchId(4), timeout)
             .await
             .unwrap(),
         Some(batch(4))
     );
     assert_eq!(
-        fetch_batch(&team.walker, &team_id(), BatchId(99), timeout)
+        fetch_batch(&walker, &team_id(), BatchId(99), timeout)
             .await
             .unwrap(),
         None
     );
     assert_eq!(
-        fetch_latest_batch(&team.walker, &team_id(), timeout)
+        fetch_latest_batch(&walker, &team_id(), timeout)
             .await
             .unwrap(),
         Some(batch(5))
@@ -420,8 +435,18 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
     let mut events = subscribe_batches(&team.walker, &team_id(), 256)
         .await
         .unwrap();
-    let mut follower = BatchFollower::new(team.walker.clone(), team_id(), None, timeout);
-    let publisher = BatchPublisher::new(&team.router, &team_id(), BatchPublisherOptions::default())
+    let chain_only = FeedOptions {
+        fetch_timeout: timeout,
+        snapshot_after_missed: u64::MAX,
+        ..FeedOptions::default()
+    };
+    let mut follower = BatchFollower::new(
+        team.walker.clone(),
+        team_id(),
+        Some(BatchId(0)),
+        &chain_only,
+    );
+    let publisher = BatchPublisher::new(&router, &team_id(), BatchPublisherOptions::default())
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -448,8 +473,12 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
     assert!(follower.on_batch(batch(7)).await.unwrap().is_empty());
 
     // A walker restored at batch 2 catches up 3..=8 from one announcement.
-    let mut restored =
-        BatchFollower::new(team.walker.clone(), team_id(), Some(BatchId(2)), timeout);
+    let mut restored = BatchFollower::new(
+        team.walker.clone(),
+        team_id(),
+        Some(BatchId(2)),
+        &chain_only,
+    );
     assert_eq!(
         ids(&restored.on_announce(BatchId(8)).await.unwrap()),
         vec![3, 4, 5, 6, 7, 8]
@@ -460,7 +489,12 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
         base: Some(BatchId(20)),
         ..batch(21)
     });
-    let mut fresh = BatchFollower::new(team.walker.clone(), team_id(), Some(BatchId(8)), timeout);
+    let mut fresh = BatchFollower::new(
+        team.walker.clone(),
+        team_id(),
+        Some(BatchId(8)),
+        &chain_only,
+    );
     assert!(matches!(
         fresh.on_announce(BatchId(21)).await,
         Err(LinkError::MissingBatch(BatchId(20)))
@@ -479,8 +513,8 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
     );
     assert_eq!(fresh.fetched() - before, 1);
 
-    // A feed started now hears only announcements of 21: it fetches the whole chain and
-    // hands it over in order, without its consumer ever waiting on a fetch.
+    // A feed started now, with nothing applied, fetches one snapshot of everything served
+    // (the chain 1..=8, 20, 21) instead of the whole history, then follows live batches.
     let mut feed = follow_batches(
         &team.walker,
         &team_id(),
@@ -489,10 +523,39 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
             fetch_timeout: timeout,
             announce_grace: Duration::from_millis(100),
             queue: 64,
+            ..FeedOptions::default()
         },
     )
     .await
     .unwrap();
+    let first = tokio::time::timeout(timeout, feed.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!((first.batch, first.base), (BatchId(21), None));
+    // Brute force: each cell holds what the last batch of the chain that set it said.
+    let chain: Vec<MapBatch> = [1, 2, 3, 4, 5, 6, 7, 8]
+        .into_iter()
+        .map(batch)
+        .chain([
+            MapBatch {
+                base: Some(BatchId(8)),
+                ..batch(20)
+            },
+            MapBatch {
+                base: Some(BatchId(20)),
+                ..batch(21)
+            },
+        ])
+        .collect();
+    let mut expected = BTreeMap::new();
+    for b in &chain {
+        for cell in &b.cells {
+            expected.insert(cell.index, *cell);
+        }
+    }
+    assert_eq!(first.cells, expected.into_values().collect::<Vec<_>>());
+    assert_eq!(feed.fetched(), 1);
     store.insert(MapBatch {
         base: Some(BatchId(21)),
         ..batch(22)
@@ -501,16 +564,12 @@ async fn batches_are_fetched_by_id_and_missed_ones_caught_up() {
         base: Some(BatchId(21)),
         ..batch(22)
     });
-    let mut fed = Vec::new();
-    while fed.last() != Some(&22) {
-        let batch = tokio::time::timeout(timeout, feed.recv())
-            .await
-            .unwrap()
-            .unwrap();
-        fed.push(batch.batch.0);
-    }
-    assert_eq!(fed, vec![1, 2, 3, 4, 5, 6, 7, 8, 20, 21, 22]);
-    assert!(feed.fetched() >= 10, "{}", feed.fetched());
+    let next = tokio::time::timeout(timeout, feed.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(next.batch, BatchId(22));
+    assert!(feed.server_heard());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -518,10 +577,11 @@ async fn telemetry_flows_and_sender_rejects_foreign_robots() {
     let team = team().await;
     let key = protocol::keys::robot_stream(&team_id(), &drone_id(), StreamKind::Telemetry);
     let all = protocol::keys::robot_stream_all(&team_id(), StreamKind::Telemetry);
-    let mut sub = TelemetrySubscriber::<protocol::WalkerTelemetry>::new(&team.router, all, 16)
-        .await
-        .unwrap();
-    let publisher = TelemetryPublisher::new(&team.drone, key).await.unwrap();
+    let mut sub =
+        TelemetrySubscriber::<protocol::WalkerTelemetry>::new(&team.router.current().0, all, 16)
+            .await
+            .unwrap();
+    let publisher = TelemetryPublisher::new(&team.drone, key);
     tokio::time::sleep(Duration::from_millis(200)).await;
     let telemetry = protocol::WalkerTelemetry {
         robot: drone_id(),
@@ -536,14 +596,12 @@ async fn telemetry_flows_and_sender_rejects_foreign_robots() {
         .unwrap();
     assert_eq!(got, telemetry);
 
-    let tx = ReliableSender::<DepthBatch>::new(&team.drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let tx = sender(&team.drone).await;
     let mut foreign = depth(0, 1);
     foreign.robot = RobotId::new("drone2").unwrap();
     assert!(matches!(
-        tx.send(foreign).await,
-        Err(LinkError::WrongRobot { .. })
+        tx.try_send(foreign),
+        Err(SendError::Link(LinkError::WrongRobot { .. }))
     ));
     assert_eq!(tx.unacked_count(), 0);
 }
@@ -552,16 +610,14 @@ async fn telemetry_flows_and_sender_rejects_foreign_robots() {
 async fn resends_after_the_router_comes_back() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
-    let drone = open_session(&LinkConfig::client(&endpoint)).await.unwrap();
-    let tx = ReliableSender::<DepthBatch>::new(&drone, drone_keys(), fast_sender())
-        .await
-        .unwrap();
+    let drone = TeamSession::fixed(open_session(&LinkConfig::client(&endpoint)).await.unwrap());
+    let tx = sender(&drone).await;
     router.close().await.unwrap();
     for tag in 0..5 {
-        tx.send(depth(tag, 30_000)).await.unwrap();
+        tx.try_send(depth(tag, 30_000)).unwrap();
     }
     // The map-server restarts on the same endpoint; the client reconnects by itself.
-    let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
+    let router = TeamSession::fixed(open_session(&LinkConfig::router(&endpoint)).await.unwrap());
     let mut rx =
         ReliableReceiver::<DepthBatch>::new(&router, all_depth(), ReceiverOptions::default())
             .await
@@ -575,5 +631,153 @@ async fn resends_after_the_router_comes_back() {
     }
     tags.sort_unstable();
     assert_eq!(tags, vec![0, 1, 2, 3, 4]);
-    assert!(tx.flush(Duration::from_secs(3)).await);
+    assert!(drained(&tx, Duration::from_secs(3)).await);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn nothing_is_acknowledged_before_the_receiver_says_it_is_durable() {
+    let team = team().await;
+    let mut rx =
+        ReliableReceiver::<DepthBatch>::new(&team.router, all_depth(), ReceiverOptions::default())
+            .await
+            .unwrap();
+    let tx = sender(&team.drone).await;
+    for tag in 0..5 {
+        tx.try_send(depth(tag, 200)).unwrap();
+    }
+    let mut delivered = Vec::new();
+    while delivered.len() < 5 {
+        let r = tokio::time::timeout(Duration::from_secs(5), rx.recv())
+            .await
+            .unwrap()
+            .unwrap();
+        delivered.push(r);
+    }
+    // Delivered but not committed: resends arrive, nothing is delivered twice, nothing
+    // is acknowledged.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert_eq!(tx.unacked_count(), 5);
+    assert!(rx.try_recv().is_none(), "a resend was delivered again");
+    assert!(tx.stats().resends > 0, "{:?}", tx.stats());
+    for r in &delivered[..3] {
+        rx.acknowledge(&r.robot, r.seq);
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(tx.unacked_count(), 2);
+    for r in &delivered[3..] {
+        rx.acknowledge(&r.robot, r.seq);
+    }
+    assert!(drained(&tx, Duration::from_secs(3)).await);
+}
+
+/// Opens the outbox as soon as the dropped sender's task has let go of it.
+async fn reopen(path: &std::path::Path) -> Outbox {
+    for _ in 0..100 {
+        if let Ok(outbox) = Outbox::open(path) {
+            return outbox;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("outbox still held");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_sender_resends_its_outbox_and_continues_its_sequence() {
+    let team = team().await;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("drone1/outbox.redb");
+    let first_run_seqs: Vec<Seq> = {
+        let outbox = Outbox::open(&path).unwrap();
+        let tx =
+            ReliableSender::<DepthBatch>::open(&team.drone, drone_keys(), outbox, fast_sender())
+                .await
+                .unwrap();
+        let seqs = (0..8)
+            .map(|tag| tx.try_send(depth(tag, 5_000)).unwrap())
+            .collect();
+        // Committed to the outbox (nobody listens, so nothing is acknowledged).
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert_eq!(tx.unacked_count(), 8);
+        // Dropped, as a killed process loses it (its task lets go of the file soon after).
+        drop(tx);
+        seqs
+    };
+    let outbox = reopen(&path).await;
+    let tx = ReliableSender::<DepthBatch>::open(&team.drone, drone_keys(), outbox, fast_sender())
+        .await
+        .unwrap();
+    assert_eq!(tx.unacked_count(), 8, "restored from the outbox");
+    let next = tx.try_send(depth(100, 10)).unwrap();
+    assert!(next > *first_run_seqs.last().unwrap(), "sequence continues");
+    let mut rx =
+        ReliableReceiver::<DepthBatch>::new(&team.router, all_depth(), ReceiverOptions::default())
+            .await
+            .unwrap();
+    let mut got = Vec::new();
+    while got.len() < 9 {
+        let r = recv_within(&mut rx, Duration::from_secs(5))
+            .await
+            .expect("message from the outbox");
+        got.push(r.seq);
+    }
+    got.sort_unstable();
+    let mut expected = first_run_seqs.clone();
+    expected.push(next);
+    assert_eq!(got, expected);
+    assert!(drained(&tx, Duration::from_secs(3)).await);
+    tx.close().await;
+    // Acknowledged messages left the outbox for good.
+    let outbox = reopen(&path).await;
+    assert!(outbox.unacked(StreamKind::Depth).unwrap().is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_that_carries_nothing_reopens_the_session() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
+    let drone = TeamSession::open(&LinkConfig::client(&endpoint))
+        .await
+        .unwrap();
+    let (first_session, _) = drone.current();
+    // A receiver that is there but never acknowledges, as over a transport that carries
+    // nothing back.
+    let _black_hole = router
+        .declare_subscriber(drone_keys().data_key())
+        .callback(|_| {})
+        .await
+        .unwrap();
+    let mut options = fast_sender();
+    options.core.stall_after = Duration::from_secs(2);
+    let tx = ReliableSender::<DepthBatch>::open(
+        &drone,
+        drone_keys(),
+        Outbox::in_memory().unwrap(),
+        options,
+    )
+    .await
+    .unwrap();
+    tx.try_send(depth(1, 100)).unwrap();
+    let mut waited = Duration::ZERO;
+    while drone.reopens() == 0 {
+        assert!(
+            waited < Duration::from_secs(20),
+            "no reopen: {:?}",
+            tx.stats()
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        waited += Duration::from_millis(100);
+    }
+    assert_ne!(drone.current().0.zid(), first_session.zid());
+    assert!(tx.stats().stalls >= 1);
+    // On the new session the stream delivers to a real receiver.
+    let router = TeamSession::fixed(router);
+    let mut rx =
+        ReliableReceiver::<DepthBatch>::new(&router, all_depth(), ReceiverOptions::default())
+            .await
+            .unwrap();
+    let r = recv_within(&mut rx, Duration::from_secs(10))
+        .await
+        .expect("delivered after the reopen");
+    assert_eq!(r.message.stamp_secs, 1.0);
+    assert!(drained(&tx, Duration::from_secs(5)).await);
 }

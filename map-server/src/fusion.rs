@@ -146,6 +146,14 @@ impl TeamTerrain {
 
     /// Fuses a walker's laser cells; the patch must be on the team map's grid.
     pub fn ingest_patch(&mut self, patch: &TerrainPatch) -> Result<usize, FusionError> {
+        let cells = self.patch_cells(patch)?;
+        self.map.fuse_cells(&cells);
+        let count = cells.len();
+        self.patch_inputs.push(cells);
+        Ok(count)
+    }
+
+    fn patch_cells(&self, patch: &TerrainPatch) -> Result<Vec<CellUpdate>, FusionError> {
         let got = wire::geometry(&patch.geometry);
         if got != *self.map.geometry() {
             return Err(FusionError::GeometryMismatch {
@@ -153,11 +161,23 @@ impl TeamTerrain {
                 got,
             });
         }
-        let cells = wire::cell_updates(self.map.geometry(), &patch.cells);
-        self.map.fuse_cells(&cells);
-        let count = cells.len();
+        Ok(wire::cell_updates(self.map.geometry(), &patch.cells))
+    }
+
+    /// Keeps an input whose fused state a restored batch already holds, for the next
+    /// re-anchoring, without fusing it again.
+    pub fn keep_fused_depth(&mut self, batch: &DepthBatch) {
+        self.points_fused += batch.points_in_sensor.len() as u64;
+        if !batch.points_in_sensor.is_empty() {
+            self.depth_inputs.push(batch.clone());
+        }
+    }
+
+    /// The laser-patch counterpart of [`TeamTerrain::keep_fused_depth`].
+    pub fn keep_fused_patch(&mut self, patch: &TerrainPatch) -> Result<(), FusionError> {
+        let cells = self.patch_cells(patch)?;
         self.patch_inputs.push(cells);
-        Ok(count)
+        Ok(())
     }
 
     /// Records that every expected drone has finished: the next batch (and all after it)
@@ -173,9 +193,14 @@ impl TeamTerrain {
         self.complete
     }
 
-    /// Cuts the next batch from every cell changed since the previous one; `None` when
-    /// there is nothing new to say.
-    pub fn cut_batch(&mut self, stamp_secs: f64, landmarks: LandmarkDelta) -> Option<MapBatch> {
+    /// Cuts the next batch, numbered `id`, from every cell changed since the previous
+    /// one; `None` when there is nothing new to say.
+    pub fn cut_batch(
+        &mut self,
+        id: BatchId,
+        stamp_secs: f64,
+        landmarks: LandmarkDelta,
+    ) -> Option<MapBatch> {
         let changed = self.map.take_changed();
         let no_landmarks = landmarks == LandmarkDelta::default();
         if changed.is_empty() && !self.completion_unpublished && no_landmarks {
@@ -183,7 +208,6 @@ impl TeamTerrain {
         }
         self.completion_unpublished = false;
         let complete = self.complete;
-        let id = BatchId(self.last_batch.map_or(0, |b| b.0 + 1));
         let batch = MapBatch {
             batch: id,
             base: self.last_batch,

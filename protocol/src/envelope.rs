@@ -22,7 +22,7 @@ use serde::de::DeserializeOwned;
 /// First bytes of every Tandem envelope.
 pub const MAGIC: [u8; 4] = *b"TNDM";
 /// Version of the whole wire format; bump on any change of field or variant order.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 /// Length of the envelope header in bytes.
 pub const HEADER_LEN: usize = 12;
 /// Flag bit: the payload is lz4-compressed.

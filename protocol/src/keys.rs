@@ -15,6 +15,7 @@
 //! | `tandem/<team>/server/batch_announce` | [`crate::BatchAnnounce`] | server → walkers, small, express, repeated |
 //! | `tandem/<team>/server/batches/<id>` | query; replies are [`crate::Chunk`]s of a [`crate::MapBatch`] | walker → server (queryable on `batches/*`) |
 //! | `tandem/<team>/server/batches/latest` | query for the newest batch | walker → server |
+//! | `tandem/<team>/server/batches/snapshot` | query for the whole served map as one batch (no base, the newest id) | walker → server |
 //!
 //! Subscribers for "every robot of a team" use `*` in the robot segment
 //! ([`robot_stream_all`]); [`parse_robot_stream`] recovers team, robot and stream from
@@ -32,6 +33,8 @@ pub const ACK: &str = "ack";
 pub const BATCHES: &str = "batches";
 /// Query suffix asking for the newest batch.
 pub const LATEST: &str = "latest";
+/// Query suffix asking for the whole served map as one batch.
+pub const SNAPSHOT: &str = "snapshot";
 
 /// `tandem/<team>/<robot>/<stream>`: a robot's data stream.
 pub fn robot_stream(team: &TeamId, robot: &RobotId, stream: StreamKind) -> String {
@@ -63,13 +66,15 @@ pub fn batches_queryable(team: &TeamId) -> String {
 pub enum BatchQuery {
     Id(BatchId),
     Latest,
+    Snapshot,
 }
 
-/// `tandem/<team>/server/batches/<id>` or `.../batches/latest`.
+/// `tandem/<team>/server/batches/<id>`, `.../batches/latest` or `.../batches/snapshot`.
 pub fn batch_query(team: &TeamId, query: BatchQuery) -> String {
     match query {
         BatchQuery::Id(id) => format!("{ROOT}/{team}/{SERVER}/{BATCHES}/{}", id.0),
         BatchQuery::Latest => format!("{ROOT}/{team}/{SERVER}/{BATCHES}/{LATEST}"),
+        BatchQuery::Snapshot => format!("{ROOT}/{team}/{SERVER}/{BATCHES}/{SNAPSHOT}"),
     }
 }
 
@@ -89,6 +94,9 @@ pub fn parse_batch_query(key: &str) -> Option<BatchQuery> {
     TeamId::new(team).ok()?;
     if what == LATEST {
         return Some(BatchQuery::Latest);
+    }
+    if what == SNAPSHOT {
+        return Some(BatchQuery::Snapshot);
     }
     // Canonical decimal only, so one batch has one key.
     if what.is_empty() || (what.len() > 1 && what.starts_with('0')) {
@@ -162,6 +170,7 @@ mod tests {
     fn batch_queries_parse_back() {
         for query in [
             BatchQuery::Latest,
+            BatchQuery::Snapshot,
             BatchQuery::Id(BatchId(0)),
             BatchQuery::Id(BatchId(u64::MAX)),
         ] {

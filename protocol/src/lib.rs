@@ -21,9 +21,9 @@
 //!
 //! ```
 //! use protocol::{decode, encode, BatchAnnounce, BatchId};
-//! let bytes = encode(&BatchAnnounce { latest: BatchId(7) }).unwrap();
+//! let bytes = encode(&BatchAnnounce { latest: Some(BatchId(7)) }).unwrap();
 //! let back: BatchAnnounce = decode(&bytes).unwrap();
-//! assert_eq!(back.latest, BatchId(7));
+//! assert_eq!(back.latest, Some(BatchId(7)));
 //! ```
 
 pub mod chunk;

@@ -88,11 +88,12 @@ impl WireMessage for MapBatch {
         MAX_CELLS_PER_MESSAGE * 13 + MAX_LANDMARKS_PER_BATCH * 72 + 1024 * 64 + 4096;
 }
 
-/// The newest batch the server has published; repeated so a walker that missed batches
-/// (late start, partition) notices and fetches them.
+/// The newest batch the server has published (`None` before the first); repeated every
+/// second, so a walker that missed batches (late start, partition) notices and fetches
+/// them, and one that hears nothing for long knows its link carries nothing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BatchAnnounce {
-    pub latest: BatchId,
+    pub latest: Option<BatchId>,
 }
 
 impl Validate for BatchAnnounce {

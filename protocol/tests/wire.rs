@@ -110,7 +110,9 @@ fn every_message_round_trips() {
         removed_landmarks: Vec::new(),
         corrections: Vec::new(),
     });
-    round_trip(&BatchAnnounce { latest: BatchId(9) });
+    round_trip(&BatchAnnounce {
+        latest: Some(BatchId(9)),
+    });
     round_trip(&Ack {
         robot: robot(),
         stream: StreamKind::Depth,
@@ -172,7 +174,10 @@ fn every_prefix_is_rejected() {
 
 #[test]
 fn trailing_bytes_are_rejected() {
-    let mut bytes = encode(&BatchAnnounce { latest: BatchId(1) }).unwrap();
+    let mut bytes = encode(&BatchAnnounce {
+        latest: Some(BatchId(1)),
+    })
+    .unwrap();
     bytes.push(0);
     assert!(matches!(
         decode::<BatchAnnounce>(&bytes),
@@ -180,7 +185,10 @@ fn trailing_bytes_are_rejected() {
     ));
 
     // Garbage inside the declared payload, after the message.
-    let mut payload = postcard::to_allocvec(&BatchAnnounce { latest: BatchId(1) }).unwrap();
+    let mut payload = postcard::to_allocvec(&BatchAnnounce {
+        latest: Some(BatchId(1)),
+    })
+    .unwrap();
     payload.extend_from_slice(&[7, 7]);
     let forged = forge(
         PROTOCOL_VERSION,
@@ -196,7 +204,9 @@ fn trailing_bytes_are_rejected() {
 
 #[test]
 fn header_mismatches_are_rejected() {
-    let message = BatchAnnounce { latest: BatchId(1) };
+    let message = BatchAnnounce {
+        latest: Some(BatchId(1)),
+    };
     let good = encode(&message).unwrap();
 
     let mut bad = good.clone();
@@ -300,7 +310,10 @@ fn zip_bombs_are_rejected_without_inflating() {
     ));
 
     // Declared length that does not match the block.
-    let raw = postcard::to_allocvec(&BatchAnnounce { latest: BatchId(3) }).unwrap();
+    let raw = postcard::to_allocvec(&BatchAnnounce {
+        latest: Some(BatchId(3)),
+    })
+    .unwrap();
     let mut short = ((raw.len() + 1) as u32).to_le_bytes().to_vec();
     short.extend_from_slice(&lz4_flex::block::compress(&raw));
     let forged = forge(

@@ -98,10 +98,10 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
     let server_session = link::open_session(&LinkConfig::router(endpoint.clone()))
         .await
         .context("server session")?;
-    let drone_session = link::open_session(&LinkConfig::client(endpoint.clone()))
+    let drone_session = link::TeamSession::open(&LinkConfig::client(endpoint.clone()))
         .await
         .context("drone session")?;
-    let walker_session = link::open_session(&LinkConfig::client(endpoint.clone()))
+    let walker_session = link::TeamSession::open(&LinkConfig::client(endpoint.clone()))
         .await
         .context("walker session")?;
     let (stop, shutdown) = tokio::sync::watch::channel(false);
@@ -146,7 +146,9 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
             ..Default::default()
         },
         pace_bytes_per_sec: None,
-        flush_timeout: Duration::from_secs(60),
+        outbox: None,
+        wait_limit: Duration::from_secs(60),
+        mission_epoch_ms: clock.epoch_unix_ms(),
     };
     let drone_scenario = scenario.clone();
     let drone_shutdown = shutdown.clone();
@@ -165,6 +167,8 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         robot: RobotId::new("walker1").context("robot id")?,
         walker: walker_config(opts),
         fetch_timeout: Duration::from_secs(5),
+        outbox: None,
+        wait_limit: Duration::from_secs(300),
     };
     let walker_scenario = scenario.clone();
     let mut walker = tokio::spawn(async move {
@@ -197,32 +201,7 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         Some(summary) => summary,
         None => drone.await.context("drone task")??,
     };
-    let network = [
-        (
-            "drone/depth".to_string(),
-            StreamSummary {
-                messages: drone.messages,
-                bytes: drone.bytes,
-                resends: drone.resends,
-            },
-        ),
-        (
-            "drone/keyframes".to_string(),
-            StreamSummary {
-                messages: drone.keyframe_messages,
-                bytes: drone.keyframe_bytes,
-                resends: drone.keyframe_resends,
-            },
-        ),
-        (
-            "server/map_batch".to_string(),
-            StreamSummary {
-                messages: server.batches_published,
-                bytes: 0,
-                resends: 0,
-            },
-        ),
-    ];
+    let network = team_streams(&drone, &server);
     let mapping = grade_mapping(&server.mapping, &drone.keyframe_truth);
     Ok(walker_agent::finish(
         &run,
@@ -231,6 +210,31 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
         Some(mapping),
         opts.out.as_deref(),
     )?)
+}
+
+/// The drone's and the server's streams, for the report (the walker adds its own).
+pub fn team_streams(
+    drone: &drone_agent::DroneSummary,
+    server: &map_server::ServerSummary,
+) -> Vec<(String, StreamSummary)> {
+    let mut depth = StreamSummary::of(&drone.depth);
+    depth.thinned = drone.frames_thinned;
+    depth.given_up += drone.handover_failures;
+    vec![
+        ("drone/depth".to_string(), depth),
+        (
+            "drone/keyframes".to_string(),
+            StreamSummary::of(&drone.keyframes_stream),
+        ),
+        (
+            "server/map_batch".to_string(),
+            StreamSummary {
+                messages: server.batches_published,
+                bytes: server.batch_bytes,
+                ..StreamSummary::default()
+            },
+        ),
+    ]
 }
 
 /// One of a team's programs.

@@ -385,21 +385,27 @@ fn a_restarted_server_rebuilds_its_landmark_map_from_the_database() {
             let mut terrain = TeamTerrain::new(scenario.map_geometry());
             terrain.restore(&store.all());
             let mut backend = TeamLandmarks::new(BackendConfig::default());
-            restored = map_server::server::restore_landmarks(&store, &mut backend)
+            let inputs = store.inputs().expect("stored inputs");
+            restored = map_server::server::restore_landmarks(&inputs, &store.all(), &mut backend)
                 .expect("landmarks restored");
             (store, terrain, backend)
         });
-        assert!(
-            store
-                .accept_input(StreamKind::Keyframes, keyframe)
-                .expect("stored")
-        );
+        let input = map_server::store::Input {
+            stream: StreamKind::Keyframes,
+            robot: keyframe.robot.clone(),
+            seq: keyframe.seq,
+            bytes: protocol::encode(keyframe).expect("encodes"),
+        };
+        assert_eq!(store.accept_inputs(&[input]).expect("stored"), vec![true]);
         backend.ingest(keyframe);
+        let id = store.next_id();
         if let Some(batch) = backend
             .run_round()
-            .and_then(|delta| terrain.cut_batch(i as f64, delta))
+            .and_then(|delta| terrain.cut_batch(id, i as f64, delta))
         {
-            store.append(batch.clone()).expect("batch stored");
+            store
+                .append(batch.clone(), i as u64 + 1)
+                .expect("batch stored");
             apply(&batch);
         }
     }

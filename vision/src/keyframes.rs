@@ -74,6 +74,12 @@ impl KeyframeSelector {
         Self { policy, last: None }
     }
 
+    /// Makes the next offered frame a keyframe (a robot whose frames in between were not
+    /// sent anchors what follows to one that is).
+    pub fn restart(&mut self) {
+        self.last = None;
+    }
+
     /// True when `odom_from_camera` should become a keyframe; it then is the new reference.
     pub fn offer(&mut self, odom_from_camera: &Isometry3<f64>) -> bool {
         let due = self.last.is_none_or(|last| {

@@ -52,10 +52,8 @@ pub struct WalkerConfig {
     pub success_radius_m: f64,
     /// Walking time after which the mission counts as failed.
     pub time_limit_s: f64,
-    /// Time after the walker's start in which it must have its map (all of it, in
-    /// sequential mode) and a first localization; past it the mission has failed. A
-    /// walker that cannot start reports so, it does not wait for ever.
-    pub start_wait_limit_s: f64,
+    /// How the walker keeps to ground that has been seen.
+    pub seen_ground: SeenGroundGuard,
     pub patch_period_s: f64,
     /// Radius around an unknown cell in which known heights reveal a hidden step.
     pub hidden_step_radius_m: f64,
@@ -80,7 +78,7 @@ impl Default for WalkerConfig {
             max_map_age_s: 0.5,
             success_radius_m: 0.3,
             time_limit_s: 400.0,
-            start_wait_limit_s: 900.0,
+            seen_ground: SeenGroundGuard::default(),
             patch_period_s: 0.5,
             hidden_step_radius_m: 0.36,
             traversability: TraversabilityParams::default(),
@@ -92,5 +90,47 @@ impl Default for WalkerConfig {
                 ..FollowerConfig::default()
             },
         }
+    }
+}
+
+/// The rule that a thin map never makes the walker unsafe: it plans through unknown
+/// cells, but steps only where its laser or the server's map has seen the ground under
+/// its footprint, and slows so that it can always stop on seen ground.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SeenGroundGuard {
+    /// Deceleration the walker can count on, m/s² (below its base's limit).
+    pub decel_mps2: f64,
+    /// Seen ground kept beyond the stopping distance, for the control period's delay
+    /// and the pose's error.
+    pub margin_m: f64,
+    /// How long the walker stands before unseen ground for its laser to see it, before
+    /// that ground counts as blocked.
+    pub wait_for_laser_s: f64,
+    /// How far past the last seen ground the blocked footprint is put.
+    pub block_step_m: f64,
+}
+
+impl Default for SeenGroundGuard {
+    fn default() -> Self {
+        Self {
+            decel_mps2: 0.4,
+            margin_m: 0.08,
+            wait_for_laser_s: 3.0,
+            block_step_m: 0.08,
+        }
+    }
+}
+
+impl SeenGroundGuard {
+    /// Seen ground needed ahead at `speed_mps`: stopping distance plus the margin.
+    pub fn stopping_distance_m(&self, speed_mps: f64) -> f64 {
+        speed_mps * speed_mps / (2.0 * self.decel_mps2) + self.margin_m
+    }
+
+    /// The fastest speed that stops within `seen_m` of seen ground (0 within the margin).
+    pub fn speed_to_stop_within(&self, seen_m: f64) -> f64 {
+        let room = (seen_m - self.margin_m).max(0.0);
+        (2.0 * self.decel_mps2 * room).sqrt()
     }
 }

@@ -148,6 +148,11 @@ impl OnboardEstimator {
         }
     }
 
+    /// Landmarks of the served map held now.
+    pub fn landmark_count(&self) -> usize {
+        self.landmarks.len()
+    }
+
     pub fn localization_log(&self) -> &[LocalizationRecord] {
         &self.log
     }
@@ -162,7 +167,13 @@ impl OnboardEstimator {
     }
 
     /// Applies a map batch's landmark delta to the walker's copy of the served map.
+    /// A batch without a base is the whole served map (a snapshot, or the first batch of
+    /// a server that started over): it replaces the landmarks held.
     pub fn on_map_batch(&mut self, batch: &MapBatch) {
+        if batch.base.is_none() && !self.landmarks.is_empty() {
+            self.landmarks.clear();
+            self.index_stale = true;
+        }
         self.on_landmarks(&batch.landmarks, &batch.removed_landmarks);
     }
 

@@ -47,18 +47,21 @@ pub fn finish(
     let mut report = walker.report(scenario, &truth, run.wall_time_s);
     report.mapping = mapping;
     report.walker.batches_fetched = run.batches_fetched;
-    let summary = |stats: &link::StreamStats| StreamSummary {
-        messages: stats.messages,
-        bytes: stats.bytes,
-        resends: stats.resends,
-    };
+    report.walker.max_loop_lag_s = run.max_loop_lag_s;
+    let mut patches = StreamSummary::of(&run.patches);
+    patches.given_up += run.handover_failures;
     report
         .network
-        .insert("walker/terrain_patch".into(), summary(&run.patches));
+        .insert("walker/terrain_patch".into(), patches);
     report
         .network
-        .insert("walker/keyframes".into(), summary(&run.keyframes));
+        .insert("walker/keyframes".into(), StreamSummary::of(&run.keyframes));
     report.network.extend(network);
+    let given_up: u64 = report.network.values().map(|s| s.given_up).sum();
+    if given_up > 0 {
+        tracing::error!(given_up, "messages were given up: the run fails");
+        report.success = false;
+    }
     if let Some(out) = out {
         let drone_trajectory = scenario
             .drone

@@ -7,8 +7,9 @@
 //! had first published too high (an early drone pose, corrected later) stayed wrong on the
 //! walker, which from then on also ignored the server's correction.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
+use nalgebra::{Point2, Vector2};
 use terrain::{
     CellIndex, CellRect, CellUpdate, ElevationMap, Grid, GridGeometry, RangeScan,
     TraversabilityMap, TraversabilityParams,
@@ -29,6 +30,9 @@ pub struct LocalTerrain {
     unsent_laser_cells: BTreeMap<CellIndex, CellUpdate>,
     /// Rectangle changed since the navigator last looked.
     changed_since_read: CellRect,
+    /// Unknown cells the walker stood before and its laser could not see: blocked for
+    /// planning until something measures them.
+    blocked_unseen: BTreeSet<CellIndex>,
 }
 
 impl LocalTerrain {
@@ -45,7 +49,71 @@ impl LocalTerrain {
             traversability,
             unsent_laser_cells: BTreeMap::new(),
             changed_since_read: CellRect::EMPTY,
+            blocked_unseen: BTreeSet::new(),
         }
+    }
+
+    /// Whether the ground of `cell` has been seen (by the laser or the server's map). A
+    /// lone unknown cell between measured ones counts as seen: the laser's rings leave
+    /// such single holes, while a drop below an edge leaves a strip.
+    pub fn is_seen(&self, cell: CellIndex) -> bool {
+        if self.elevation.height(cell).is_some() {
+            return true;
+        }
+        let bounds = self.elevation.geometry().bounds();
+        neighbours(cell, &bounds)
+            .filter(|&n| self.elevation.height(n).is_some())
+            .count()
+            >= 5
+    }
+
+    /// How far the footprint circle (`radius_m`) can move from `from` along the unit
+    /// `direction` over seen ground, up to `reach_m`: the first position whose circle
+    /// holds an unseen cell outside the circle the walker stands on ends it. Off the map
+    /// counts as unseen.
+    pub fn seen_ahead_m(
+        &self,
+        from: Point2<f64>,
+        direction: Vector2<f64>,
+        radius_m: f64,
+        reach_m: f64,
+    ) -> f64 {
+        let g = *self.elevation.geometry();
+        let step = g.resolution_m;
+        let mut travelled = 0.0;
+        while travelled < reach_m {
+            let next = (travelled + step).min(reach_m);
+            let center = from + direction * next;
+            let unseen = circle_cells(&g, center, radius_m)
+                .filter(|&c| (g.center_of(c) - from).norm() > radius_m)
+                .any(|c| c == OFF_MAP || !self.is_seen(c));
+            if unseen {
+                return travelled;
+            }
+            travelled = next;
+        }
+        reach_m
+    }
+
+    /// Blocks for planning the unseen cells of the circle at `center` (see
+    /// `blocked_unseen`); returns how many.
+    pub fn block_unseen_around(&mut self, center: Point2<f64>, radius_m: f64) -> usize {
+        let g = *self.elevation.geometry();
+        let cells: Vec<CellIndex> = circle_cells(&g, center, radius_m)
+            .filter(|&c| c != OFF_MAP && !self.is_seen(c))
+            .collect();
+        for &c in &cells {
+            self.blocked_unseen.insert(c);
+            self.planning[c] = 0.0;
+        }
+        let rect = cells.iter().fold(CellRect::EMPTY, |r, &c| {
+            r.union(&CellRect {
+                min: c,
+                max: CellIndex::new(c.col + 1, c.row + 1),
+            })
+        });
+        self.changed_since_read = self.changed_since_read.union(&rect);
+        cells.len()
     }
 
     pub fn elevation(&self) -> &ElevationMap {
@@ -118,8 +186,39 @@ impl LocalTerrain {
             region,
             &mut self.planning,
         );
+        let elevation = &self.elevation;
+        self.blocked_unseen
+            .retain(|&c| elevation.height(c).is_none());
+        for &c in &self.blocked_unseen {
+            if region.contains(c) {
+                self.planning[c] = 0.0;
+            }
+        }
         self.changed_since_read = self.changed_since_read.union(&region);
     }
+}
+
+/// Stands for a circle cell outside the map in [`circle_cells`].
+const OFF_MAP: CellIndex = CellIndex {
+    col: u32::MAX,
+    row: u32::MAX,
+};
+
+/// The cells whose centres lie within `radius_m` of `center`; [`OFF_MAP`] for each that
+/// falls outside the grid.
+fn circle_cells(
+    g: &GridGeometry,
+    center: Point2<f64>,
+    radius_m: f64,
+) -> impl Iterator<Item = CellIndex> + use<> {
+    let g = *g;
+    let r = (radius_m / g.resolution_m).ceil() as i64;
+    (-r..=r).flat_map(move |dy| {
+        (-r..=r).filter_map(move |dx| {
+            let p = center + Vector2::new(dx as f64, dy as f64) * g.resolution_m;
+            ((p - center).norm() <= radius_m).then(|| g.cell_at(p).unwrap_or(OFF_MAP))
+        })
+    })
 }
 
 /// Copies traversability into `planning` over `region`, and sets to 0 the unknown cells

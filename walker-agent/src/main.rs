@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use link::cli::{OnOff, TeamArgs};
+use link::cli::{OnOff, OutboxArgs, TeamArgs};
 use walker_agent::{Mode, PlannerKind, PoseSource, WalkerConfig};
 
 #[derive(Debug, Parser)]
@@ -24,6 +24,8 @@ struct Args {
     command: Option<Command>,
     #[command(flatten)]
     team: TeamArgs,
+    #[command(flatten)]
+    outbox: OutboxArgs,
     #[arg(long, default_value = "walker1")]
     robot: String,
     /// Scenario name (`scaffold`, `rubble`) or file.
@@ -103,12 +105,19 @@ async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
         robot: protocol::RobotId::new(args.robot.clone())?,
         walker,
         fetch_timeout: Duration::from_secs(5),
+        outbox: Some(args.outbox.path(&args.team.team, &args.robot)),
+        wait_limit: args.team.wait_limit()?,
     };
     let clock = args.team.clock()?;
-    let session = link::open_session(&args.team.link_config(link::Mode::Client)).await?;
-    let (_stop, shutdown) = tokio::sync::watch::channel(false);
-    let run = walker_agent::run(config, scenario, session, clock, shutdown).await?;
+    let team = link::TeamSession::open(&args.team.link_config(link::Mode::Client)).await?;
+    let (stop, shutdown) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            let _ = stop.send(true);
+        }
+    });
+    let run = walker_agent::run(config, scenario, team, clock, shutdown).await?;
     let report = walker_agent::finish(&run, scenario, [], None, args.out.as_deref())?;
     println!("{}", serde_json::to_string(&report)?);
-    Ok(report.success)
+    Ok(report.success && run.all_acknowledged)
 }

@@ -48,6 +48,10 @@ pub struct NavigatorConfig {
     /// rubble walker stood on a stand-in 0.18 m off (one more 5 cm search ring) until
     /// its time limit; 0.2 m leaves 0.1 m of the 0.3 m success radius for pose error.
     pub arrival_radius_m: f64,
+    /// How long the grid search must keep finding no way to the goal on a complete map
+    /// before the walker gives up on it (a reading that blocks the way for a moment is
+    /// not a proof).
+    pub unreachable_after_s: f64,
 }
 
 impl Default for NavigatorConfig {
@@ -67,6 +71,7 @@ impl Default for NavigatorConfig {
             retry_after_failure_s: 0.5,
             max_retry_after_failure_s: 8.0,
             arrival_radius_m: 0.2,
+            unreachable_after_s: 5.0,
         }
     }
 }
@@ -92,6 +97,8 @@ pub struct Navigator {
     failures_in_a_row: u32,
     /// Whether the current path ends at the goal (or a stand-in within the arrival radius).
     aims_at_goal: bool,
+    /// Since when every round found no way at all (grid search included), and why.
+    unreachable_since: Option<(f64, String)>,
     rounds: u64,
     replans: u32,
 }
@@ -106,6 +113,7 @@ impl Navigator {
             last_failure_s: None,
             failures_in_a_row: 0,
             aims_at_goal: false,
+            unreachable_since: None,
             rounds: 0,
             replans: 0,
         }
@@ -117,6 +125,15 @@ impl Navigator {
 
     pub fn replans(&self) -> u32 {
         self.replans
+    }
+
+    /// Since when (and why) every planning round has found that no path exists on the
+    /// current map: the any-angle grid search, which is complete on the grid and treats
+    /// unknown cells as passable, found none, or no footprint fits near the goal.
+    pub fn unreachable_since(&self) -> Option<(f64, &str)> {
+        self.unreachable_since
+            .as_ref()
+            .map(|(t, why)| (*t, why.as_str()))
     }
 
     /// True when the current path ends at the goal rather than at a stand-in away from it.
@@ -184,17 +201,24 @@ impl Navigator {
                 self.path_in_map = path;
                 self.last_failure_s = None;
                 self.failures_in_a_row = 0;
+                self.unreachable_since = None;
                 PlanDecision::Adopted {
                     cost: new_cost,
                     changed,
                 }
             }
             (Err(_), Some(_)) => PlanDecision::Kept,
-            (Err(status), None) => {
+            (Err(failure), None) => {
                 self.path_in_map.clear();
                 self.last_failure_s = Some(now_s);
                 self.failures_in_a_row += 1;
-                PlanDecision::NoPath(status)
+                match failure.proof {
+                    Some(why) => {
+                        self.unreachable_since.get_or_insert((now_s, why));
+                    }
+                    None => self.unreachable_since = None,
+                }
+                PlanDecision::NoPath(failure.status)
             }
         }
     }
@@ -223,17 +247,23 @@ impl Navigator {
         robot: Point2<f64>,
         warm_start: Option<&[Point2<f64>]>,
         cost: &TraversabilityCost,
-    ) -> Result<(Vec<Point2<f64>>, Cost), PlannerStatus> {
+    ) -> Result<(Vec<Point2<f64>>, Cost), PlanFailure> {
         let start = valid_near(robot, self.config.start_search_radius_m, cost)
-            .ok_or(PlannerStatus::InvalidStart)?;
-        let goal = valid_near(self.goal, self.config.goal_search_radius_m, cost)
-            .ok_or(PlannerStatus::InvalidGoal)?;
+            .ok_or(PlanFailure::unproven(PlannerStatus::InvalidStart))?;
+        let goal =
+            valid_near(self.goal, self.config.goal_search_radius_m, cost).ok_or(PlanFailure {
+                status: PlannerStatus::InvalidGoal,
+                proof: Some(format!(
+                    "no footprint fits within {:.2} m of the goal",
+                    self.config.goal_search_radius_m
+                )),
+            })?;
         let config = RrtStarConfig {
             seed: self.config.rrt.seed.wrapping_add(self.rounds),
             ..self.config.rrt
         };
         let planner = RrtStar::new(cost, cost, cost.sampling_bounds(), config)
-            .map_err(|_| PlannerStatus::InvalidStart)?;
+            .map_err(|_| PlanFailure::unproven(PlannerStatus::InvalidStart))?;
         let budget = Termination::iterations(self.config.iterations);
         let warm: Option<Vec<Point2<f64>>> = warm_start.map(|p| p[1..].to_vec());
         let mut plan = planner.plan_from(start, goal, warm.as_deref(), &budget);
@@ -241,11 +271,14 @@ impl Navigator {
             // A narrow passage the samples missed: seed the tree with the any-angle grid
             // path (Theta*), so RRT* still optimises but no longer has to discover it.
             let seed =
-                navigation::shortest_feasible_path(cost, start, goal).map_err(|_| plan.status)?;
+                navigation::shortest_feasible_path(cost, start, goal).map_err(|e| PlanFailure {
+                    status: plan.status,
+                    proof: Some(format!("the grid search found no path ({e})")),
+                })?;
             plan = planner.plan_from(start, goal, Some(&seed.path[1..]), &budget);
         }
         if plan.status != PlannerStatus::ExactSolution {
-            return Err(plan.status);
+            return Err(PlanFailure::unproven(plan.status));
         }
         let mut path = plan.path;
         if start != robot {
@@ -253,6 +286,21 @@ impl Navigator {
         }
         let total = path_cost(cost, &path).unwrap_or(plan.cost);
         Ok((path, total))
+    }
+}
+
+/// Why a round found no plan, and whether that proves there is none on this map.
+struct PlanFailure {
+    status: PlannerStatus,
+    proof: Option<String>,
+}
+
+impl PlanFailure {
+    fn unproven(status: PlannerStatus) -> Self {
+        Self {
+            status,
+            proof: None,
+        }
     }
 }
 

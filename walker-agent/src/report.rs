@@ -10,8 +10,15 @@ pub struct MissionReport {
     pub scenario: String,
     pub seed: u64,
     pub mode: String,
-    /// Goal reached within the tolerance, no fall, no collision.
+    /// Goal reached within the tolerance, no fall, no collision, nothing given up.
     pub success: bool,
+    /// How the walker's mission ended: `reachedgoal`, `fell`, `collided`, `timedout`,
+    /// `goalunreachable` or `neverstarted` (empty if it did not end).
+    #[serde(default)]
+    pub outcome: String,
+    /// Why, where the outcome has a reason (what never came, what blocks the goal).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub outcome_detail: Option<String>,
     pub reached_goal: bool,
     pub falls: u32,
     pub collisions: u32,
@@ -49,6 +56,14 @@ pub struct WalkerSummary {
     pub batches_received: u32,
     pub batches_fetched: u32,
     pub stopped_for_stale_map_s: f64,
+    /// Time the walker stood or slowed because the ground under its footprint ahead was
+    /// not yet seen by its laser or the server's map.
+    #[serde(default)]
+    pub held_for_unseen_ground_s: f64,
+    /// The longest the control loop fell behind the clock, wall seconds: it never waits
+    /// on the network, so this stays at the loop's own jitter on any link.
+    #[serde(default)]
+    pub max_loop_lag_s: f64,
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -111,12 +126,36 @@ pub struct MissionEvent {
     pub detail: Option<String>,
 }
 
+/// One stream's traffic.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StreamSummary {
     pub messages: u64,
     pub bytes: u64,
     #[serde(skip_serializing_if = "is_zero", default)]
     pub resends: u64,
+    /// Messages given up: data lost. Any makes the run fail.
+    #[serde(default)]
+    pub given_up: u64,
+    /// Messages not acknowledged when the program stopped (kept in its outbox).
+    #[serde(skip_serializing_if = "is_zero", default)]
+    pub unacked: u64,
+    /// Messages the producer did not make because the stream was full (backpressure).
+    #[serde(skip_serializing_if = "is_zero", default)]
+    pub thinned: u64,
+}
+
+impl StreamSummary {
+    /// A reliable stream's figures.
+    pub fn of(stats: &link::StreamStats) -> Self {
+        Self {
+            messages: stats.messages,
+            bytes: stats.bytes,
+            resends: stats.resends,
+            given_up: stats.given_up,
+            unacked: stats.unacked,
+            thinned: 0,
+        }
+    }
 }
 
 fn is_zero(v: &u64) -> bool {

@@ -40,6 +40,24 @@ pub enum Outcome {
     Fell,
     Collided,
     TimedOut,
+    /// The complete map shows no way to the goal (the planner's grid search proved it).
+    GoalUnreachable,
+    /// What the walker needs to start (its map, a first localization) never came.
+    NeverStarted,
+}
+
+impl Outcome {
+    /// The name in the report and the mission's events.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Outcome::ReachedGoal => "reached_goal",
+            Outcome::Fell => "fell",
+            Outcome::Collided => "collided",
+            Outcome::TimedOut => "timed_out",
+            Outcome::GoalUnreachable => "goal_unreachable",
+            Outcome::NeverStarted => "never_started",
+        }
+    }
 }
 
 /// The walker's whole onboard loop plus its simulated body.
@@ -72,6 +90,11 @@ pub struct Walker {
     start: Point2<f64>,
     /// Keyframes taken and not yet handed to the uplink, oldest first.
     unsent_keyframes: std::collections::VecDeque<protocol::KeyframeCapture>,
+    /// Why the mission ended, where the outcome has a reason.
+    outcome_detail: Option<String>,
+    /// Since when the ground ahead has held the walker (unseen by laser and server).
+    held_since_s: Option<f64>,
+    held_for_unseen_ground_s: f64,
 }
 
 impl Walker {
@@ -107,6 +130,9 @@ impl Walker {
             elevation_at_start: None,
             start: Point2::from(scenario.walker.start_xy_m),
             unsent_keyframes: Default::default(),
+            outcome_detail: None,
+            held_since_s: None,
+            held_for_unseen_ground_s: 0.0,
             body,
             estimator,
             pose_score: PoseScore::default(),
@@ -258,9 +284,6 @@ impl Walker {
         if self.phase == Phase::WaitingForMap {
             if !self.may_start() {
                 self.move_body(VelocityCommand::default(), t0, dt);
-                if self.now_s - self.clock_started_s > self.config.start_wait_limit_s {
-                    self.give_up_starting();
-                }
                 return;
             }
             self.phase = Phase::Walking;
@@ -313,20 +336,45 @@ impl Walker {
         map && self.estimate().is_some()
     }
 
-    /// The start wait has run out: the mission has failed, and the log says on what.
-    fn give_up_starting(&mut self) {
-        let why = format!(
-            "map {}, localized {}",
-            if self.map_complete {
-                "complete"
-            } else {
-                "incomplete"
-            },
-            self.estimate().is_some()
+    /// What the walker still waits for before it starts (`None`: nothing, or it has
+    /// started), in words for the log.
+    pub fn waiting_for(&self) -> Option<String> {
+        if self.phase != Phase::WaitingForMap {
+            return None;
+        }
+        let map = match self.config.mode {
+            crate::config::Mode::Concurrent if self.batches_received == 0 => {
+                Some("the first map batch".to_owned())
+            }
+            crate::config::Mode::Sequential if !self.map_complete => Some(format!(
+                "the complete map (the drones' flights mapped and adjusted; {} batches so far)",
+                self.batches_received
+            )),
+            _ => None,
+        };
+        let localized = self.estimate().is_some();
+        match (map, localized) {
+            (Some(map), true) => Some(map),
+            (Some(map), false) => Some(format!("{map} and a first localization")),
+            (None, false) => Some(format!(
+                "a first localization in the map ({} landmarks served, {} camera frames tried)",
+                self.estimator.landmark_count(),
+                self.estimator.localization_log().len()
+            )),
+            (None, true) => None,
+        }
+    }
+
+    /// The start wait has run out (the runtime measures it in wall time): the mission has
+    /// failed, and the report says what never came.
+    pub fn give_up_starting(&mut self, what: String) {
+        tracing::error!(
+            batches = self.batches_received,
+            "walker never started: {what}"
         );
-        tracing::warn!(batches = self.batches_received, why, "walker never started");
-        self.recorder.event(self.now_s, "never_started", Some(why));
-        self.finish(Outcome::TimedOut);
+        self.outcome_detail = Some(what.clone());
+        self.recorder.event(self.now_s, "never_started", Some(what));
+        self.finish(Outcome::NeverStarted);
     }
 
     /// The body walks one control period under `command` while the estimator runs at
@@ -485,7 +533,13 @@ impl Walker {
                     self.follower.set_path(path_in_odom, odom_from_body);
                 }
                 PlanDecision::NoPath(_) => {
-                    self.follower.set_path(Vec::new(), estimate.odom_pose2())
+                    self.follower.set_path(Vec::new(), estimate.odom_pose2());
+                    if let Some(proof) = self.goal_unreachable_proof() {
+                        tracing::warn!("goal unreachable: {proof}");
+                        self.outcome_detail = Some(proof);
+                        self.finish(Outcome::GoalUnreachable);
+                        return (VelocityCommand::default(), FollowStatus::NoPath);
+                    }
                 }
                 PlanDecision::Kept => {}
             }
@@ -496,7 +550,73 @@ impl Walker {
         if update.status == FollowStatus::GoalReached {
             return (VelocityCommand::default(), update.status);
         }
-        (update.command, update.status)
+        let command = self.limit_to_seen_ground(update.command, estimate);
+        (command, update.status)
+    }
+
+    /// The paper plans through unknown cells (traversability 0.1), but the walker steps
+    /// only where its laser or the server's map has seen the ground: the command is
+    /// slowed so that the walker can stop within ground seen under its footprint, and
+    /// after standing a while before ground that stays unseen (a hole its laser cannot
+    /// look into) that ground counts as blocked and the planner goes around it.
+    fn limit_to_seen_ground(
+        &mut self,
+        command: VelocityCommand,
+        estimate: &PoseEstimate,
+    ) -> VelocityCommand {
+        let body = crate::pose::planar(&estimate.map_from_body);
+        let speed = command.vx_mps.hypot(command.vy_mps);
+        let velocity_in_map =
+            body.rotation * nalgebra::Vector2::new(command.vx_mps, command.vy_mps);
+        let direction = if speed > 1e-6 {
+            velocity_in_map / speed
+        } else {
+            nalgebra::Vector2::zeros()
+        };
+        let guard = &self.config.seen_ground;
+        let reach_m = guard.stopping_distance_m(self.config.follower.max_speed_mps);
+        let seen_m = if speed < 1e-6 {
+            reach_m
+        } else {
+            self.terrain.seen_ahead_m(
+                body.translation.vector.into(),
+                direction,
+                self.config.navigator.footprint.footprint_radius_m,
+                reach_m,
+            )
+        };
+        let allowed = guard.speed_to_stop_within(seen_m);
+        if speed <= allowed + 1e-9 {
+            self.held_since_s = None;
+            return command;
+        }
+        let since = *self.held_since_s.get_or_insert(self.now_s);
+        self.held_for_unseen_ground_s += self.config.control_period_s;
+        if allowed < 1e-3 && self.now_s - since > guard.wait_for_laser_s {
+            let at = body.translation.vector + direction * (seen_m + guard.block_step_m);
+            let blocked = self.terrain.block_unseen_around(
+                at.into(),
+                self.config.navigator.footprint.footprint_radius_m,
+            );
+            tracing::info!(
+                x_m = format!("{:.2}", at.x),
+                y_m = format!("{:.2}", at.y),
+                cells = blocked,
+                "ground ahead stayed unseen: counted as blocked, planning around it"
+            );
+            self.recorder.event(
+                self.now_s,
+                "unseen_ground_blocked",
+                Some(format!("{blocked} cells")),
+            );
+            self.held_since_s = None;
+        }
+        let scale = allowed / speed;
+        VelocityCommand {
+            vx_mps: command.vx_mps * scale,
+            vy_mps: command.vy_mps * scale,
+            yaw_rate_radps: command.yaw_rate_radps,
+        }
     }
 
     /// The judge's verdict (ground truth) ends a run at once; otherwise the walker ends it
@@ -518,10 +638,28 @@ impl Walker {
         self.recorder.goal()
     }
 
+    /// Why the goal cannot be reached, once the map is complete and the planner's grid
+    /// search (complete on the grid, unknown cells passable) has found no way for long
+    /// enough that a transient reading cannot be the cause.
+    fn goal_unreachable_proof(&self) -> Option<String> {
+        if !self.map_complete {
+            return None;
+        }
+        let (since_s, why) = self.navigator.unreachable_since()?;
+        (self.now_s - since_s >= self.config.navigator.unreachable_after_s).then(|| {
+            format!(
+                "{why} on the complete map for {:.1} s (goal at {:.2}, {:.2})",
+                self.now_s - since_s,
+                self.goal().x,
+                self.goal().y
+            )
+        })
+    }
+
     fn finish(&mut self, outcome: Outcome) {
         self.phase = Phase::Finished(outcome);
         self.recorder
-            .event(self.now_s, &format!("{outcome:?}").to_lowercase(), None);
+            .event(self.now_s, outcome.as_str(), self.outcome_detail.clone());
     }
 
     /// Grades the run against ground truth (the world as it is now, events included).
@@ -561,6 +699,8 @@ impl Walker {
                 && r.falls() == 0
                 && r.collisions() == 0
                 && outcome == Some(Outcome::ReachedGoal),
+            outcome: outcome.map_or("", Outcome::as_str).to_owned(),
+            outcome_detail: self.outcome_detail.clone(),
             reached_goal,
             falls: r.falls(),
             collisions: r.collisions(),
@@ -575,6 +715,8 @@ impl Walker {
                 batches_received: self.batches_received,
                 batches_fetched: 0,
                 stopped_for_stale_map_s: 0.0,
+                held_for_unseen_ground_s: self.held_for_unseen_ground_s,
+                max_loop_lag_s: 0.0,
             },
             map: truth.grade_map(self.terrain.elevation()),
             localization: estimated.then(|| {
@@ -632,25 +774,26 @@ fn ground_truth_covariance() -> [f64; 36] {
 mod tests {
     use super::*;
 
-    /// In sequential mode with no map arriving, the walker waits out its start limit and
-    /// then ends the mission as timed out instead of waiting for ever.
+    /// A walker with no map says what it waits for, and giving up ends the mission as
+    /// never started with that reason in the report.
     #[test]
-    fn a_walker_without_a_map_gives_up_at_its_start_limit() {
+    fn a_walker_without_a_map_says_what_it_waits_for_and_gives_up() {
         let scenario = sim::Scenario::resolve("scaffold", 1).unwrap();
         let config = WalkerConfig {
             mode: crate::config::Mode::Sequential,
-            start_wait_limit_s: 1.0,
             ..WalkerConfig::default()
         };
         let mut walker = Walker::new(config, &scenario).unwrap();
         walker.start_clock_at(100.0);
-        while walker.now_s() < 100.95 {
+        for _ in 0..100 {
             walker.step();
         }
         assert_eq!(walker.phase(), Phase::WaitingForMap);
-        while walker.now_s() < 101.05 {
-            walker.step();
-        }
-        assert_eq!(walker.phase(), Phase::Finished(Outcome::TimedOut));
+        let what = walker.waiting_for().unwrap();
+        assert!(what.contains("complete map"), "{what}");
+        walker.give_up_starting(what.clone());
+        assert_eq!(walker.phase(), Phase::Finished(Outcome::NeverStarted));
+        assert_eq!(walker.waiting_for(), None);
+        assert_eq!(walker.outcome_detail.as_deref(), Some(what.as_str()));
     }
 }
