@@ -11,6 +11,7 @@ pub mod cost;
 pub mod follower;
 pub mod footprint;
 pub mod grid_search;
+pub mod ompl_peer;
 pub mod rrt_star;
 mod spatial;
 pub mod trim;

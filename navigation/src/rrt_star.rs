@@ -138,12 +138,15 @@ pub enum PlannerConfigError {
 }
 
 /// Result of a query. `path` runs start → goal (or the closest node); `cost` is its cost
-/// after shortcutting, the `first_solution_*` fields describe the first tree path found.
+/// after shortcutting, `tree_cost` the cost of the tree path it was shortcut from (what
+/// other RRT* implementations report), the `first_solution_*` fields describe the first
+/// tree path found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     pub status: PlannerStatus,
     pub path: Vec<Point2<f64>>,
     pub cost: Cost,
+    pub tree_cost: Cost,
     pub length_m: f64,
     pub iterations: usize,
     pub first_solution_iteration: Option<usize>,
@@ -392,12 +395,14 @@ where
             }
         };
         let mut path = tree.path_to(end);
+        let tree_cost = Cost(tree.cost[end as usize]);
         if self.config.shortcut {
             path = shortcut(self.objective, path);
         }
         Plan {
             status,
-            cost: path_cost(self.objective, &path).unwrap_or(Cost(tree.cost[end as usize])),
+            cost: path_cost(self.objective, &path).unwrap_or(tree_cost),
+            tree_cost,
             length_m: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
             path,
             iterations,
@@ -413,6 +418,7 @@ impl Plan {
             status,
             path: Vec::new(),
             cost: Cost::INFINITY,
+            tree_cost: Cost::INFINITY,
             length_m: 0.0,
             iterations: 0,
             first_solution_iteration: None,
