@@ -227,10 +227,20 @@ namespace tandem
             return q.x >= lo.x && q.y >= lo.y && q.x <= hi.x && q.y <= hi.y;
         }
 
+        // footprint.rs capsule_is_free: the bounding-box and inscribed-square tests first.
         bool is_motion_valid(Point a, Point b) const
         {
             if (!circle_inside_map(a) || !circle_inside_map(b))
                 return false;
+            const double r = p_.footprint_radius_m;
+            const double outer = r + 1e-9;
+            if (!any_blocked_in(std::min(a.x, b.x) - outer, std::min(a.y, b.y) - outer, std::max(a.x, b.x) + outer,
+                                std::max(a.y, b.y) + outer))
+                return true;
+            const double half = r * 0.70710678118654752440 * (1.0 - 1e-9);
+            for (Point c : {a, b})
+                if (any_blocked_in(c.x - half, c.y - half, c.x + half, c.y + half))
+                    return false;
             uint32_t n;
             double s;
             return capsule(a, b, false, n, s);
@@ -263,6 +273,37 @@ namespace tandem
         }
 
     private:
+        // terrain::GridGeometry::rect_covering: first cell whose centre is >= v ...
+        uint32_t lo_index(double v, double o, uint32_t n) const
+        {
+            const double f = std::ceil((v - o) / p_.resolution_m - 0.5);
+            if (std::isnan(f))
+                return 0;
+            return static_cast<uint32_t>(std::min(std::max(f, 0.0), static_cast<double>(n)));
+        }
+
+        // ... and one past the last cell whose centre is <= v.
+        uint32_t hi_index(double v, double o, uint32_t n) const
+        {
+            const double f = std::floor((v - o) / p_.resolution_m - 0.5) + 1.0;
+            if (std::isnan(f))
+                return 0;
+            return static_cast<uint32_t>(std::min(std::max(f, 0.0), static_cast<double>(n)));
+        }
+
+        // footprint.rs any_blocked_in over rect_covering(min, max).
+        bool any_blocked_in(double min_x, double min_y, double max_x, double max_y) const
+        {
+            const uint32_t c0 = lo_index(min_x, p_.origin_x_m, p_.cols), c1 = hi_index(max_x, p_.origin_x_m, p_.cols);
+            const uint32_t r0 = lo_index(min_y, p_.origin_y_m, p_.rows), r1 = hi_index(max_y, p_.origin_y_m, p_.rows);
+            if (c0 >= c1)
+                return false;
+            for (uint32_t row = r0; row < r1; ++row)
+                if (blocked_[row * stride_ + c1] > blocked_[row * stride_ + c0])
+                    return true;
+            return false;
+        }
+
         // footprint.rs: for_each_row_run + row_run + capsule_stats / capsule_is_free.
         bool capsule(Point a, Point b, bool stats, uint32_t &count, double &sum) const
         {
@@ -271,20 +312,8 @@ namespace tandem
             const double r = p_.footprint_radius_m;
             const double res = p_.resolution_m;
             const double min_y = std::min(a.y, b.y) - r, max_y = std::max(a.y, b.y) + r;
-            auto lo_idx = [&](double v, double o, uint32_t n) -> uint32_t {
-                const double f = std::ceil((v - o) / res - 0.5);
-                if (std::isnan(f))
-                    return 0;
-                return static_cast<uint32_t>(std::min(std::max(f, 0.0), static_cast<double>(n)));
-            };
-            auto hi_idx = [&](double v, double o, uint32_t n) -> uint32_t {
-                const double f = std::floor((v - o) / res - 0.5) + 1.0;
-                if (std::isnan(f))
-                    return 0;
-                return static_cast<uint32_t>(std::min(std::max(f, 0.0), static_cast<double>(n)));
-            };
-            const uint32_t row0 = lo_idx(min_y, p_.origin_y_m, p_.rows);
-            const uint32_t row1 = hi_idx(max_y, p_.origin_y_m, p_.rows);
+            const uint32_t row0 = lo_index(min_y, p_.origin_y_m, p_.rows);
+            const uint32_t row1 = hi_index(max_y, p_.origin_y_m, p_.rows);
             const double r2 = r * r;
             const int64_t last = static_cast<int64_t>(p_.cols) - 1;
             for (uint32_t row = row0; row < row1; ++row)

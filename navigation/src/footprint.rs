@@ -93,7 +93,30 @@ impl FootprintIndex {
 
     /// `true` when no cell whose centre lies within `radius_m` of segment `a`–`b` is blocked.
     /// Does not check that the capsule lies inside the grid.
+    ///
+    /// Two box tests decide most queries from the row sums alone, two look-ups per row and
+    /// no geometry: no blocked cell in the capsule's bounding box means free, and a blocked
+    /// cell in the square inscribed in either end circle means blocked. Only what they leave
+    /// open (a blocked cell near the capsule's boundary) takes the exact row runs.
     pub fn capsule_is_free(&self, a: Point2<f64>, b: Point2<f64>, radius_m: f64) -> bool {
+        // The margin keeps every centre the exact predicate accepts inside the box.
+        let outer = radius_m + 1e-9;
+        let r = nalgebra::Vector2::new(outer, outer);
+        let min = Point2::new(a.x.min(b.x), a.y.min(b.y));
+        let max = Point2::new(a.x.max(b.x), a.y.max(b.y));
+        if !self.any_blocked_in(self.geometry.rect_covering(min - r, max + r)) {
+            return true;
+        }
+        // Centres within the inscribed square are within `radius_m`: the margin keeps that
+        // true after rounding.
+        let half = radius_m * std::f64::consts::FRAC_1_SQRT_2 * (1.0 - 1e-9);
+        let inner = nalgebra::Vector2::new(half, half);
+        if [a, b]
+            .iter()
+            .any(|&c| self.any_blocked_in(self.geometry.rect_covering(c - inner, c + inner)))
+        {
+            return false;
+        }
         self.for_each_row_run(a, b, radius_m, |offset, lo, hi| {
             if self.blocked_prefix[offset + hi + 1] > self.blocked_prefix[offset + lo] {
                 ControlFlow::Break(())
@@ -102,6 +125,19 @@ impl FootprintIndex {
             }
         })
         .is_continue()
+    }
+
+    /// Whether any cell of `rect` is blocked.
+    fn any_blocked_in(&self, rect: CellRect) -> bool {
+        if rect.min.col >= rect.max.col {
+            return false;
+        }
+        let stride = self.geometry.cols as usize + 1;
+        (rect.min.row..rect.max.row).any(|row| {
+            let offset = row as usize * stride;
+            self.blocked_prefix[offset + rect.max.col as usize]
+                > self.blocked_prefix[offset + rect.min.col as usize]
+        })
     }
 
     /// Cell count and traversability sum of the capsule, or `None` if a cell in it is blocked.
