@@ -61,6 +61,19 @@ pub trait OptimizationObjective {
     fn edge_cost_lower_bound(&self, _a: Point2<f64>, _b: Point2<f64>) -> Cost {
         Cost::ZERO
     }
+
+    /// `Some(k)` when `edge_cost_lower_bound(a, b)` is `k · |b − a|` with `k > 0`: then the
+    /// states that can improve a solution of cost `c` lie in an ellipse around the start
+    /// and the goal, and a planner can sample that ellipse directly (informed sampling).
+    fn lower_bound_per_m(&self) -> Option<f64> {
+        None
+    }
+
+    /// Whether `edge_cost(a, b)` equals `edge_cost(b, a)` (validity included), so a planner
+    /// may evaluate a motion once for both directions.
+    fn is_symmetric(&self) -> bool {
+        false
+    }
 }
 
 /// Parameters of [`TraversabilityCost`].
@@ -232,6 +245,17 @@ impl OptimizationObjective for TraversabilityCost {
     fn edge_cost_lower_bound(&self, a: Point2<f64>, b: Point2<f64>) -> Cost {
         // Effective traversability ≤ 1, so the mean's inverse is ≥ 1.
         Cost((self.params.length_weight + self.params.traversability_weight) * (b - a).norm())
+    }
+
+    fn lower_bound_per_m(&self) -> Option<f64> {
+        let k = self.params.length_weight + self.params.traversability_weight;
+        (k > 0.0).then_some(k)
+    }
+
+    /// The capsule and the length do not depend on the direction (the cell set is the same
+    /// up to rounding at exact ties of a cell centre with the capsule's boundary).
+    fn is_symmetric(&self) -> bool {
+        true
     }
 }
 

@@ -6,7 +6,15 @@
 //! `γ = 2·sqrt(1.5)·sqrt(area/π)` (the RRT* bound for d = 2, with the box area as an upper
 //! bound on the free area), and rewires those nodes through the new one when that is cheaper.
 //! Candidates are visited in order of the objective's lower bound so most exact edge
-//! evaluations are skipped. Runs are repeatable: the sampler is a seeded ChaCha8.
+//! evaluations are skipped, and the rewiring reuses the edges the parent search evaluated
+//! when the objective is symmetric. Runs are repeatable: the sampler is a seeded ChaCha8.
+//!
+//! Two phases, measured against OMPL's RRT* and Informed RRT* on the same problems
+//! (`cargo bench --bench ompl`): until the first solution, each sample is chased until it is
+//! reached or blocked (RRT-Connect's greedy extension), which on open maps reaches the goal
+//! in a fraction of the iterations; after it, samples come from the informed ellipse of the
+//! best cost (Informed RRT*), where any better path must lie. Nearest and radius queries use
+//! an incremental k-d tree (`spatial.rs`), whose cost does not grow with the map's size.
 
 use std::time::{Duration, Instant};
 
@@ -17,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::cost::{Cost, OptimizationObjective, StateValidityChecker};
-use crate::spatial::BucketIndex;
+use crate::spatial::{Frame, KdTree};
 
 /// Outcome of a planning query, as in OMPL.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -97,9 +105,10 @@ impl Termination {
     }
 }
 
-/// RRT* tuning; the defaults suit a 4 cm grid and a 0.3 m footprint.
+/// RRT* tuning; the defaults suit a 4 cm grid and a 0.3 m footprint. Fields missing from
+/// a config file take their defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RrtStarConfig {
     /// Longest edge added by one extension, metres.
     pub max_step_m: f64,
@@ -111,6 +120,13 @@ pub struct RrtStarConfig {
     pub shortcut: bool,
     /// Uniform draws per sample until one is a valid state (1 = plain uniform sampling).
     pub valid_sample_attempts: u32,
+    /// Once a solution of cost `c` exists, sample only states that could lie on a cheaper
+    /// one: the ellipse with the start and the goal as foci and major axis `c / k`, when the
+    /// objective's lower bound is `k` times the length (Informed RRT*, Gammell et al. 2014).
+    pub informed_sampling: bool,
+    /// Until the first solution, extend toward each sample until it is reached or an edge
+    /// is blocked (RRT-Connect's greedy extension) instead of by one step.
+    pub connect_until_solution: bool,
     pub seed: u64,
 }
 
@@ -122,6 +138,8 @@ impl Default for RrtStarConfig {
             max_near_radius_m: 1.2,
             shortcut: true,
             valid_sample_attempts: 16,
+            informed_sampling: true,
+            connect_until_solution: true,
             seed: 0,
         }
     }
@@ -137,10 +155,11 @@ pub enum PlannerConfigError {
     Bounds,
 }
 
-/// Result of a query. `path` runs start → goal (or the closest node); `cost` is its cost
-/// after shortcutting, `tree_cost` the cost of the tree path it was shortcut from (what
-/// other RRT* implementations report), the `first_solution_*` fields describe the first
-/// tree path found.
+/// Result of a query. `path` runs start → goal (or the closest node). With shortcutting,
+/// `cost` is exactly [`path_cost`] of `path`; without, it is the tree's cost-to-come of the
+/// end node, the same up to rounding. `tree_cost` is the cost of the tree path before
+/// shortcutting (what other RRT* implementations report); the `first_solution_*` fields
+/// describe the first tree path found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     pub status: PlannerStatus,
@@ -164,6 +183,7 @@ pub struct RrtStar<'a, V: ?Sized, O: ?Sized> {
 }
 
 const NO_PARENT: u32 = u32::MAX;
+
 /// Two nodes closer than this are the same state.
 const SAME_STATE_M: f64 = 1e-9;
 
@@ -224,13 +244,7 @@ where
         if !self.validity.is_valid(goal) {
             return Plan::failed(PlannerStatus::InvalidGoal);
         }
-        let mut tree = Tree::new(
-            start,
-            goal,
-            self.sample_min,
-            self.sample_max,
-            self.config.max_near_radius_m,
-        );
+        let mut tree = Tree::new(start, goal);
         for &p in warm_start.unwrap_or_default() {
             self.insert_warm_state(&mut tree, p);
         }
@@ -248,53 +262,124 @@ where
         self.finish(&tree, iterations, first_solution)
     }
 
-    /// A uniform sample, redrawn up to `valid_sample_attempts` times until it is a valid
-    /// state (OMPL's valid-state sampler): in narrow passages (a 0.9 m walkway for a 0.6 m
-    /// footprint) most uniform samples are useless, and this is cheap next to an edge check.
-    fn valid_sample(&self, rng: &mut ChaCha8Rng) -> Point2<f64> {
-        let mut draw = || {
-            Point2::new(
-                rng.random_range(self.sample_min.x..=self.sample_max.x),
-                rng.random_range(self.sample_min.y..=self.sample_max.y),
-            )
-        };
-        let mut sample = draw();
+    /// A sample, redrawn up to `valid_sample_attempts` times until it is a valid state
+    /// (OMPL's valid-state sampler): in narrow passages (a 0.9 m walkway for a 0.6 m
+    /// footprint) most uniform samples are useless, and a state check is cheap next to an
+    /// edge. Uniform over the box, or over the informed set once `informed` is given.
+    fn valid_sample(&self, rng: &mut ChaCha8Rng, informed: Option<&Ellipse>) -> Point2<f64> {
+        let mut sample = self.draw(rng, informed);
         for _ in 1..self.config.valid_sample_attempts.max(1) {
             if self.validity.is_valid(sample) {
                 break;
             }
-            sample = draw();
+            sample = self.draw(rng, informed);
         }
         sample
     }
 
+    fn draw(&self, rng: &mut ChaCha8Rng, informed: Option<&Ellipse>) -> Point2<f64> {
+        let (min, max) = (self.sample_min, self.sample_max);
+        let uniform = |rng: &mut ChaCha8Rng| {
+            Point2::new(
+                rng.random_range(min.x..=max.x),
+                rng.random_range(min.y..=max.y),
+            )
+        };
+        let Some(ellipse) = informed else {
+            return uniform(rng);
+        };
+        let in_box = |p: Point2<f64>| p.x >= min.x && p.y >= min.y && p.x <= max.x && p.y <= max.y;
+        // Direct sampling when the ellipse is the smaller set, else the box with rejection
+        // (as OMPL's informed samplers do); a bounded number of tries either way.
+        let direct = ellipse.area() < (max.x - min.x) * (max.y - min.y);
+        let draw = |rng: &mut ChaCha8Rng| {
+            if direct {
+                ellipse.sample(rng)
+            } else {
+                uniform(rng)
+            }
+        };
+        let mut p = draw(rng);
+        for _ in 1..INFORMED_TRIES {
+            if in_box(p) && ellipse.contains(p) {
+                break;
+            }
+            p = draw(rng);
+        }
+        p
+    }
+
+    /// The informed set of the current best solution: states `x` with
+    /// `lb(start, x) + lb(x, goal) < best`, an ellipse when the objective's lower bound is
+    /// proportional to length.
+    fn informed_set(&self, tree: &Tree) -> Option<Ellipse> {
+        if !self.config.informed_sampling {
+            return None;
+        }
+        let per_m = self.objective.lower_bound_per_m()?;
+        let best = tree.best_goal_cost()?;
+        (per_m > 0.0 && best.0.is_finite())
+            .then(|| Ellipse::new(tree.states[0], tree.goal, best.0 / per_m))
+    }
+
+    /// The RRT* connection radius for `n` nodes.
+    fn radius(&self, n: usize) -> f64 {
+        let n = n as f64;
+        (self.gamma * (n.ln() / n).sqrt()).min(self.config.max_near_radius_m)
+    }
+
     fn iterate(&self, tree: &mut Tree, rng: &mut ChaCha8Rng, scratch: &mut Scratch) {
+        let informed = self.informed_set(tree);
         let sample = if rng.random_bool(self.config.goal_bias) {
             tree.goal
         } else {
-            self.valid_sample(rng)
+            self.valid_sample(rng, informed.as_ref())
         };
-        let Some(nearest) = tree.index.nearest(sample, &tree.states) else {
+        let Some(mut from) = tree.index.nearest(sample, &mut scratch.stack) else {
             return;
         };
-        let from = tree.states[nearest as usize];
-        let offset = sample - from;
+        // Before the first solution, keep extending toward the sample (RRT-Connect's greedy
+        // step): exploration needs far fewer iterations, and each added state still gets its
+        // cheapest parent and rewires its neighbours.
+        let connect = self.config.connect_until_solution && tree.goal_node.is_none();
+        loop {
+            let Some((id, reached)) = self.extend(tree, from, sample, scratch) else {
+                return;
+            };
+            if reached || !connect || tree.goal_node.is_some() {
+                return;
+            }
+            from = id;
+        }
+    }
+
+    /// One RRT* extension from node `from` toward `sample`: the new node's id and whether it
+    /// is the sample itself, or `None` when nothing was added.
+    fn extend(
+        &self,
+        tree: &mut Tree,
+        from: u32,
+        sample: Point2<f64>,
+        scratch: &mut Scratch,
+    ) -> Option<(u32, bool)> {
+        let from_p = tree.states[from as usize];
+        let offset = sample - from_p;
         let distance = offset.norm();
-        let new = if distance <= self.config.max_step_m {
+        let reached = distance <= self.config.max_step_m;
+        let new = if reached {
             sample
         } else {
-            from + offset * (self.config.max_step_m / distance)
+            from_p + offset * (self.config.max_step_m / distance)
         };
         if distance < SAME_STATE_M || !self.validity.is_valid(new) {
-            return;
+            return None;
         }
-        let n = tree.states.len() as f64;
-        let radius = (self.gamma * (n.ln() / n).sqrt()).min(self.config.max_near_radius_m);
+        let radius = self.radius(tree.states.len());
         scratch.near.clear();
         tree.index.near(
             new,
             radius.max(distance.min(self.config.max_step_m)),
-            &tree.states,
+            &mut scratch.stack,
             &mut scratch.near,
         );
         if scratch
@@ -302,40 +387,48 @@ where
             .iter()
             .any(|&id| (tree.states[id as usize] - new).norm() < SAME_STATE_M)
         {
-            return;
+            return None;
         }
-        let Some((parent, edge)) =
-            self.cheapest_parent(tree, new, &scratch.near, &mut scratch.candidates)
-        else {
-            return;
-        };
+        let (parent, edge) = self.cheapest_parent(tree, new, scratch)?;
         let id = tree.push(new, parent, edge);
-        self.rewire(tree, id, parent, &scratch.near);
+        self.rewire(tree, id, parent, scratch);
+        Some((id, reached))
     }
 
-    /// The near node giving `new` the lowest cost-to-come, visiting candidates by lower bound.
+    /// The near node giving `new` the lowest cost-to-come, visiting candidates by lower
+    /// bound; every exact edge it evaluates is kept in `scratch.edges` for the rewiring.
     fn cheapest_parent(
         &self,
         tree: &Tree,
         new: Point2<f64>,
-        near: &[u32],
-        candidates: &mut Vec<(f64, u32)>,
+        scratch: &mut Scratch,
     ) -> Option<(u32, Cost)> {
+        let Scratch {
+            near,
+            candidates,
+            edges,
+            ..
+        } = scratch;
         candidates.clear();
-        candidates.extend(near.iter().map(|&id| {
+        candidates.extend(near.iter().enumerate().map(|(k, &id)| {
             let p = tree.states[id as usize];
             (
                 tree.cost[id as usize] + self.objective.edge_cost_lower_bound(p, new).0,
-                id,
+                k as u32,
             )
         }));
         candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        edges.clear();
+        edges.resize(near.len(), Edge::Unknown);
         let mut best: Option<(f64, u32, Cost)> = None;
-        for &(bound, id) in candidates.iter() {
+        for &(bound, k) in candidates.iter() {
             if best.is_some_and(|(c, _, _)| bound >= c) {
                 break;
             }
-            if let Some(edge) = self.objective.edge_cost(tree.states[id as usize], new) {
+            let id = near[k as usize];
+            let edge = self.objective.edge_cost(tree.states[id as usize], new);
+            edges[k as usize] = edge.map_or(Edge::Invalid, Edge::Valid);
+            if let Some(edge) = edge {
                 let total = tree.cost[id as usize] + edge.0;
                 if best.is_none_or(|(c, _, _)| total < c) {
                     best = Some((total, id, edge));
@@ -345,9 +438,10 @@ where
         best.map(|(_, id, edge)| (id, edge))
     }
 
-    fn rewire(&self, tree: &mut Tree, new: u32, parent: u32, near: &[u32]) {
+    fn rewire(&self, tree: &mut Tree, new: u32, parent: u32, scratch: &Scratch) {
         let p_new = tree.states[new as usize];
-        for &id in near {
+        let symmetric = self.objective.is_symmetric();
+        for (k, &id) in scratch.near.iter().enumerate() {
             if id == parent {
                 continue;
             }
@@ -357,7 +451,12 @@ where
             if via_new >= tree.cost[id as usize] {
                 continue;
             }
-            if let Some(edge) = self.objective.edge_cost(p_new, p)
+            let edge = match scratch.edges.get(k) {
+                Some(Edge::Valid(c)) if symmetric => Some(*c),
+                Some(Edge::Invalid) if symmetric => None,
+                _ => self.objective.edge_cost(p_new, p),
+            };
+            if let Some(edge) = edge
                 && tree.cost[new as usize] + edge.0 < tree.cost[id as usize]
             {
                 tree.reparent(id, new, edge);
@@ -369,9 +468,11 @@ where
         if !self.validity.is_valid(p) || tree.states.iter().any(|q| (q - p).norm() < SAME_STATE_M) {
             return;
         }
-        let all: Vec<u32> = (0..tree.states.len() as u32).collect();
-        let mut candidates = Vec::new();
-        if let Some((parent, edge)) = self.cheapest_parent(tree, p, &all, &mut candidates) {
+        let mut scratch = Scratch {
+            near: (0..tree.states.len() as u32).collect(),
+            ..Scratch::default()
+        };
+        if let Some((parent, edge)) = self.cheapest_parent(tree, p, &mut scratch) {
             tree.push(p, parent, edge);
         }
     }
@@ -394,14 +495,17 @@ where
                 };
             }
         };
-        let mut path = tree.path_to(end);
+        let nodes = tree.path_nodes(end);
+        let mut path: Vec<Point2<f64>> = nodes.iter().map(|&n| tree.states[n as usize]).collect();
         let tree_cost = Cost(tree.cost[end as usize]);
+        let mut cost = tree_cost;
         if self.config.shortcut {
-            path = shortcut(self.objective, path);
+            let prefix = nodes.iter().map(|&n| tree.cost[n as usize]).collect();
+            (path, cost) = shortcut(self.objective, path, prefix);
         }
         Plan {
             status,
-            cost: path_cost(self.objective, &path).unwrap_or(tree_cost),
+            cost,
             tree_cost,
             length_m: path.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
             path,
@@ -438,43 +542,114 @@ pub fn path_cost<O: OptimizationObjective + ?Sized>(
 }
 
 /// Greedy shortcutting: from each kept state, jump to the farthest later state whose direct
-/// edge is valid and cheaper than the sub-path it replaces. Never raises the cost.
+/// edge is valid and cheaper than the sub-path it replaces. `prefix[i]` is the cost of the
+/// path up to state `i` (the tree's cost-to-come). Returns the path and its cost, which is
+/// exactly [`path_cost`] of it: every kept edge is evaluated forward once and summed in
+/// order. Never raises the cost.
 fn shortcut<O: OptimizationObjective + ?Sized>(
     objective: &O,
     path: Vec<Point2<f64>>,
-) -> Vec<Point2<f64>> {
-    let mut prefix = vec![0.0];
-    for w in path.windows(2) {
-        let edge = objective
-            .edge_cost(w[0], w[1])
-            .map_or(f64::INFINITY, |c| c.0);
-        prefix.push(prefix[prefix.len() - 1] + edge);
-    }
+    prefix: Vec<f64>,
+) -> (Vec<Point2<f64>>, Cost) {
     let mut kept = Vec::with_capacity(path.len());
+    let mut total = Cost::ZERO;
     let mut i = 0;
     while i + 1 < path.len() {
         kept.push(path[i]);
-        let mut next = i + 1;
+        let mut next = None;
         for j in (i + 2..path.len()).rev() {
             let replaced = prefix[j] - prefix[i];
-            if objective
+            if let Some(c) = objective
                 .edge_cost(path[i], path[j])
-                .is_some_and(|c| c.0 < replaced - 1e-12)
+                .filter(|c| c.0 < replaced - 1e-12)
             {
-                next = j;
+                next = Some((j, c));
                 break;
             }
         }
-        i = next;
+        let (j, edge) = next.unwrap_or_else(|| {
+            let edge = objective.edge_cost(path[i], path[i + 1]);
+            (i + 1, edge.unwrap_or(Cost(prefix[i + 1] - prefix[i])))
+        });
+        total = total + edge;
+        i = j;
     }
     kept.extend(path.last().copied());
-    kept
+    (kept, total)
 }
 
 #[derive(Default)]
 struct Scratch {
+    stack: Vec<Frame>,
     near: Vec<u32>,
+    /// (lower bound on the cost through the candidate, index into `near`).
     candidates: Vec<(f64, u32)>,
+    /// The edge from each `near` node to the new state, as far as it was evaluated.
+    edges: Vec<Edge>,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Edge {
+    Unknown,
+    Invalid,
+    Valid(Cost),
+}
+
+/// Draws per informed sample before giving up on landing inside both the ellipse and the box.
+const INFORMED_TRIES: usize = 32;
+
+/// The set `{x : |x − f1| + |x − f2| ≤ major_m}`.
+#[derive(Debug, Clone, Copy)]
+struct Ellipse {
+    f1: Point2<f64>,
+    f2: Point2<f64>,
+    centre: Point2<f64>,
+    /// Unit vector along the major axis.
+    axis: nalgebra::Vector2<f64>,
+    major_m: f64,
+    /// Semi-axes.
+    a_m: f64,
+    b_m: f64,
+}
+
+impl Ellipse {
+    fn new(f1: Point2<f64>, f2: Point2<f64>, major_m: f64) -> Self {
+        let d = f2 - f1;
+        let focal = d.norm();
+        let axis = if focal > 0.0 {
+            d / focal
+        } else {
+            nalgebra::Vector2::x()
+        };
+        let major_m = major_m.max(focal);
+        let a_m = major_m / 2.0;
+        Self {
+            f1,
+            f2,
+            centre: nalgebra::center(&f1, &f2),
+            axis,
+            major_m,
+            a_m,
+            b_m: (a_m * a_m - focal * focal / 4.0).max(0.0).sqrt(),
+        }
+    }
+
+    fn area(&self) -> f64 {
+        std::f64::consts::PI * self.a_m * self.b_m
+    }
+
+    fn contains(&self, p: Point2<f64>) -> bool {
+        (p - self.f1).norm() + (p - self.f2).norm() <= self.major_m
+    }
+
+    /// Uniform over the ellipse: a uniform point of the unit disc, scaled and rotated.
+    fn sample(&self, rng: &mut ChaCha8Rng) -> Point2<f64> {
+        let r = rng.random::<f64>().sqrt();
+        let theta = rng.random_range(0.0..std::f64::consts::TAU);
+        let (x, y) = (r * theta.cos() * self.a_m, r * theta.sin() * self.b_m);
+        let normal = nalgebra::Vector2::new(-self.axis.y, self.axis.x);
+        self.centre + self.axis * x + normal * y
+    }
 }
 
 /// Nodes in struct-of-arrays form; node 0 is the start.
@@ -485,20 +660,14 @@ struct Tree {
     /// Cost-to-come from the start.
     cost: Vec<f64>,
     children: Vec<Vec<u32>>,
-    index: BucketIndex,
+    index: KdTree,
     goal_node: Option<u32>,
     closest_to_goal: u32,
 }
 
 impl Tree {
-    fn new(
-        start: Point2<f64>,
-        goal: Point2<f64>,
-        min: Point2<f64>,
-        max: Point2<f64>,
-        radius_m: f64,
-    ) -> Self {
-        let mut index = BucketIndex::new(min, max, radius_m / 2.0);
+    fn new(start: Point2<f64>, goal: Point2<f64>) -> Self {
+        let mut index = KdTree::new();
         index.insert(0, start);
         let mut tree = Tree {
             goal,
@@ -554,11 +723,12 @@ impl Tree {
         self.goal_node.map(|g| Cost(self.cost[g as usize]))
     }
 
-    fn path_to(&self, end: u32) -> Vec<Point2<f64>> {
+    /// Node ids from the start to `end`.
+    fn path_nodes(&self, end: u32) -> Vec<u32> {
         let mut path = Vec::new();
         let mut n = end;
         while n != NO_PARENT {
-            path.push(self.states[n as usize]);
+            path.push(n);
             n = self.parent[n as usize];
         }
         path.reverse();
@@ -718,6 +888,147 @@ mod tests {
         }
     }
 
+    /// 20 × 20 m of open terrain with a 1 m disc between the start and the goal, which sit
+    /// far apart in a box much larger than the informed ellipse.
+    fn open_field() -> TraversabilityCost {
+        let geo = GridGeometry::covering(Point2::new(0.0, 0.0), Point2::new(20.0, 20.0), 0.05);
+        let mut g = Grid::filled(geo, 1.0f32);
+        for c in geo.bounds().iter() {
+            if (geo.center_of(c) - Point2::new(10.0, 10.0)).norm() <= 1.0 {
+                g[c] = 0.0;
+            }
+        }
+        TraversabilityCost::new(&g, TraversabilityParams::default()).unwrap()
+    }
+
+    fn plan_with(
+        cost: &TraversabilityCost,
+        config: RrtStarConfig,
+        termination: &Termination,
+    ) -> Plan {
+        RrtStar::new(cost, cost, cost.sampling_bounds(), config)
+            .unwrap()
+            .plan(Point2::new(2.0, 10.0), Point2::new(18.0, 10.0), termination)
+    }
+
+    #[test]
+    fn ellipse_samples_are_uniform_over_the_ellipse() {
+        // Foci 5 m apart, major axis 7 m: semi-axes 3.5 m and sqrt(6) m.
+        let (f1, f2) = (Point2::new(1.0, 2.0), Point2::new(4.0, 6.0));
+        let e = Ellipse::new(f1, f2, 7.0);
+        assert!((e.area() - std::f64::consts::PI * 3.5 * 6f64.sqrt()).abs() < 1e-12);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n = 40_000;
+        let normal = nalgebra::Vector2::new(-0.8, 0.6);
+        let (mut su, mut sv, mut suu, mut svv, mut suv) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let p = e.sample(&mut rng);
+            assert!((p - f1).norm() + (p - f2).norm() <= 7.0 + 1e-12);
+            let d = p - e.centre;
+            let (u, v) = (d.dot(&nalgebra::Vector2::new(0.6, 0.8)), d.dot(&normal));
+            (su, sv, suu, svv, suv) = (su + u, sv + v, suu + u * u, svv + v * v, suv + u * v);
+        }
+        let n = f64::from(n);
+        // A uniform ellipse with semi-axes a, b has E[u²] = a²/4 and E[v²] = b²/4.
+        assert!((su / n).abs() < 0.03 && (sv / n).abs() < 0.03);
+        assert!(((suu / n) / (3.5 * 3.5 / 4.0) - 1.0).abs() < 0.03);
+        assert!(((svv / n) / (6.0 / 4.0) - 1.0).abs() < 0.03);
+        assert!((suv / n).abs() < 0.03);
+    }
+
+    #[test]
+    fn informed_sampling_converges_faster() {
+        let cost = open_field();
+        let budget = Termination::iterations(1500);
+        // No path is shorter than the straight line: 16 m at cost 2 per metre.
+        let bound = 32.0;
+        let (mut informed, mut uniform) = (0.0, 0.0);
+        for seed in 0..6 {
+            let config = RrtStarConfig {
+                seed,
+                shortcut: false,
+                ..Default::default()
+            };
+            let with = plan_with(&cost, config, &budget);
+            let without = plan_with(
+                &cost,
+                RrtStarConfig {
+                    informed_sampling: false,
+                    ..config
+                },
+                &budget,
+            );
+            assert_eq!(with.status, PlannerStatus::ExactSolution);
+            informed += with.cost.0 - bound;
+            uniform += without.cost.0 - bound;
+        }
+        assert!(
+            informed < 0.7 * uniform,
+            "excess over the straight line: informed {informed:.3}, uniform {uniform:.3}"
+        );
+    }
+
+    #[test]
+    fn greedy_extension_finds_a_first_solution_in_fewer_iterations() {
+        let cost = open_field();
+        let first = Termination::iterations(20_000).or_first_solution();
+        let (mut connect, mut single) = (0, 0);
+        for seed in 0..8 {
+            let config = RrtStarConfig {
+                seed,
+                ..Default::default()
+            };
+            let with = plan_with(&cost, config, &first);
+            let without = plan_with(
+                &cost,
+                RrtStarConfig {
+                    connect_until_solution: false,
+                    ..config
+                },
+                &first,
+            );
+            assert_eq!(with.status, PlannerStatus::ExactSolution);
+            assert_eq!(without.status, PlannerStatus::ExactSolution);
+            connect += with.first_solution_iteration.unwrap();
+            single += without.first_solution_iteration.unwrap();
+        }
+        assert!(
+            2 * connect < single,
+            "iterations to a first solution: greedy {connect}, one step {single}"
+        );
+    }
+
+    #[test]
+    fn a_seed_gives_the_same_plan() {
+        let cost = open_map();
+        let (s, g) = (Point2::new(0.5, 0.5), Point2::new(3.5, 0.5));
+        let a = planner(&cost, 5).plan(s, g, &Termination::iterations(1500));
+        let b = planner(&cost, 5).plan(s, g, &Termination::iterations(1500));
+        assert_eq!(a, b);
+        let c = planner(&cost, 6).plan(s, g, &Termination::iterations(1500));
+        assert_ne!(a.path, c.path, "another seed explores differently");
+    }
+
+    #[test]
+    fn config_files_without_the_new_switches_still_load() {
+        let old = r#"{"max_step_m": 0.5, "goal_bias": 0.1, "max_near_radius_m": 1.0,
+            "shortcut": false, "valid_sample_attempts": 4, "seed": 3}"#;
+        let config: RrtStarConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            config,
+            RrtStarConfig {
+                max_step_m: 0.5,
+                goal_bias: 0.1,
+                max_near_radius_m: 1.0,
+                shortcut: false,
+                valid_sample_attempts: 4,
+                seed: 3,
+                ..Default::default()
+            }
+        );
+        assert!(serde_json::from_str::<RrtStarConfig>(r#"{"max_stepm": 0.5}"#).is_err());
+    }
+
     #[test]
     fn shortcut_straightens_a_zigzag() {
         let cost = open_map();
@@ -725,7 +1036,12 @@ mod tests {
             .map(|i| Point2::new(0.5 + 0.2 * i as f64, if i % 2 == 0 { 2.4 } else { 2.6 }))
             .collect();
         let before = path_cost(&cost, &zigzag).unwrap();
-        let short = shortcut(&cost, zigzag.clone());
+        let mut prefix = vec![0.0];
+        for w in zigzag.windows(2) {
+            prefix.push(prefix[prefix.len() - 1] + cost.edge_cost(w[0], w[1]).unwrap().0);
+        }
+        let (short, short_cost) = shortcut(&cost, zigzag.clone(), prefix);
+        assert_eq!(path_cost(&cost, &short), Some(short_cost));
         assert_eq!(short.first(), zigzag.first());
         assert_eq!(short.last(), zigzag.last());
         assert!(short.len() < zigzag.len());
