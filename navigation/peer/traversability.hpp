@@ -96,21 +96,6 @@ namespace tandem
         return p;
     }
 
-    // footprint.rs: segment_distance_squared from terrain::grid.
-    inline double segment_distance_squared(Point p, Point a, Point b)
-    {
-        const double abx = b.x - a.x, aby = b.y - a.y;
-        const double len2 = abx * abx + aby * aby;
-        double t = 0.0;
-        if (len2 > 0.0)
-        {
-            t = ((p.x - a.x) * abx + (p.y - a.y) * aby) / len2;
-            t = std::min(std::max(t, 0.0), 1.0);
-        }
-        const double dx = p.x - (a.x + abx * t), dy = p.y - (a.y + aby * t);
-        return dx * dx + dy * dy;
-    }
-
     // Rust's `f as i64`: saturating, NaN to 0.
     inline int64_t saturating_i64(double f)
     {
@@ -123,8 +108,25 @@ namespace tandem
         return static_cast<int64_t>(f);
     }
 
-    // Intersects `interval` with {x : lo <= coef x + offset <= hi}.
-    inline bool clip(double &x_lo, double &x_hi, double coef, double offset, double lo, double hi)
+    // footprint.rs ceil_i64 / floor_i64: `ceil(x) as i64` without the libm call.
+    inline int64_t ceil_i64(double x)
+    {
+        const int64_t t = saturating_i64(x);
+        if (static_cast<double>(t) < x)
+            return t == std::numeric_limits<int64_t>::max() ? t : t + 1;
+        return t;
+    }
+
+    inline int64_t floor_i64(double x)
+    {
+        const int64_t t = saturating_i64(x);
+        if (static_cast<double>(t) > x)
+            return t == std::numeric_limits<int64_t>::min() ? t : t - 1;
+        return t;
+    }
+
+    // Intersects `interval` with {x : lo <= coef x + offset <= hi}; inv_coef = 1 / coef.
+    inline bool clip(double &x_lo, double &x_hi, double coef, double inv_coef, double offset, double lo, double hi)
     {
         if (std::fabs(coef) < 1e-12)
         {
@@ -133,44 +135,74 @@ namespace tandem
         }
         else
         {
-            const double p = (lo - offset) / coef, q = (hi - offset) / coef;
+            const double p = (lo - offset) * inv_coef, q = (hi - offset) * inv_coef;
             x_lo = std::max(x_lo, std::min(p, q));
             x_hi = std::min(x_hi, std::max(p, q));
         }
         return x_lo <= x_hi;
     }
 
-    inline bool capsule_row_interval(Point a, Point b, double r, double y, double &lo, double &hi)
+    // footprint.rs Capsule: the per-query terms of every row query, computed once.
+    struct Capsule
     {
-        lo = std::numeric_limits<double>::infinity();
-        hi = -std::numeric_limits<double>::infinity();
-        for (Point c : {a, b})
+        Point a, b;
+        double r, r2, abx, aby, len2, length, ux, uy, inv_ux, inv_uy;
+
+        Capsule(Point a_, Point b_, double radius) : a(a_), b(b_), r(radius), r2(radius * radius)
         {
-            const double dy = y - c.y;
-            const double w2 = r * r - dy * dy;
-            if (w2 >= 0.0)
-            {
-                const double w = std::sqrt(w2);
-                lo = std::min(lo, c.x - w);
-                hi = std::max(hi, c.x + w);
-            }
+            abx = b.x - a.x;
+            aby = b.y - a.y;
+            length = std::sqrt(abx * abx + aby * aby);
+            len2 = abx * abx + aby * aby;
+            ux = length > 0.0 ? abx / length : 0.0;
+            uy = length > 0.0 ? aby / length : 0.0;
+            inv_ux = 1.0 / ux;
+            inv_uy = 1.0 / uy;
         }
-        const double dx = b.x - a.x, dyv = b.y - a.y;
-        const double length = std::sqrt(dx * dx + dyv * dyv);
-        if (length > 0.0)
+
+        // segment_distance_squared(p, a, b), operation for operation.
+        double distance_squared(Point p) const
         {
-            const double ux = dx / length, uy = dyv / length;
-            const double dy = y - a.y;
-            double b_lo = -std::numeric_limits<double>::infinity();
-            double b_hi = std::numeric_limits<double>::infinity();
-            if (clip(b_lo, b_hi, uy, -dy * ux, -r, r) && clip(b_lo, b_hi, ux, dy * uy, 0.0, length))
+            double t = 0.0;
+            if (len2 > 0.0)
             {
-                lo = std::min(lo, a.x + b_lo);
-                hi = std::max(hi, a.x + b_hi);
+                t = ((p.x - a.x) * abx + (p.y - a.y) * aby) / len2;
+                t = std::min(std::max(t, 0.0), 1.0);
             }
+            const double dx = p.x - (a.x + abx * t), dy = p.y - (a.y + aby * t);
+            return dx * dx + dy * dy;
         }
-        return lo <= hi;
-    }
+
+        bool row_interval(double y, double &lo, double &hi) const
+        {
+            lo = std::numeric_limits<double>::infinity();
+            hi = -std::numeric_limits<double>::infinity();
+            for (Point c : {a, b})
+            {
+                const double dy = y - c.y;
+                const double w2 = r * r - dy * dy;
+                if (w2 >= 0.0)
+                {
+                    const double w = std::sqrt(w2);
+                    lo = std::min(lo, c.x - w);
+                    hi = std::max(hi, c.x + w);
+                }
+            }
+            if (length > 0.0)
+            {
+                const double dy = y - a.y;
+                double b_lo = -std::numeric_limits<double>::infinity();
+                double b_hi = std::numeric_limits<double>::infinity();
+                if (clip(b_lo, b_hi, uy, inv_uy, -dy * ux, -r, r) &&
+                    clip(b_lo, b_hi, ux, inv_ux, dy * uy, 0.0, length))
+                {
+                    lo = std::min(lo, a.x + b_lo);
+                    hi = std::max(hi, a.x + b_hi);
+                }
+            }
+            return lo <= hi;
+        }
+    };
 
     inline float effective_traversability(float value, float unknown)
     {
@@ -314,21 +346,22 @@ namespace tandem
             const double min_y = std::min(a.y, b.y) - r, max_y = std::max(a.y, b.y) + r;
             const uint32_t row0 = lo_index(min_y, p_.origin_y_m, p_.rows);
             const uint32_t row1 = hi_index(max_y, p_.origin_y_m, p_.rows);
-            const double r2 = r * r;
+            const Capsule capsule(a, b, r);
+            const double inv_res = 1.0 / res;
             const int64_t last = static_cast<int64_t>(p_.cols) - 1;
             for (uint32_t row = row0; row < row1; ++row)
             {
                 const double y = p_.origin_y_m + (static_cast<double>(row) + 0.5) * res;
                 double x_lo, x_hi;
-                if (!capsule_row_interval(a, b, r, y, x_lo, x_hi))
+                if (!capsule.row_interval(y, x_lo, x_hi))
                     continue;
-                auto to_col = [&](double x) { return (x - p_.origin_x_m) / res - 0.5; };
-                int64_t lo = std::max<int64_t>(saturating_i64(std::ceil(to_col(x_lo))), 0);
-                int64_t hi = std::min<int64_t>(saturating_i64(std::floor(to_col(x_hi))), last);
+                auto to_col = [&](double x) { return (x - p_.origin_x_m) * inv_res - 0.5; };
+                int64_t lo = std::max<int64_t>(ceil_i64(to_col(x_lo)), 0);
+                int64_t hi = std::min<int64_t>(floor_i64(to_col(x_hi)), last);
                 auto inside = [&](int64_t col) {
                     const Point centre{p_.origin_x_m + (static_cast<double>(static_cast<uint32_t>(col)) + 0.5) * res,
                                        y};
-                    return segment_distance_squared(centre, a, b) <= r2;
+                    return capsule.distance_squared(centre) <= capsule.r2;
                 };
                 while (lo > 0 && lo <= last + 1 && inside(lo - 1))
                     --lo;

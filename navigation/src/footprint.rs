@@ -13,7 +13,7 @@
 use std::ops::ControlFlow;
 
 use nalgebra::Point2;
-use terrain::grid::{CellRect, Grid, GridGeometry, segment_distance_squared};
+use terrain::grid::{CellRect, Grid, GridGeometry};
 
 /// Number of cells and summed traversability inside a capsule that has no blocked cell.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -177,34 +177,32 @@ impl FootprintIndex {
         let max = Point2::new(a.x.max(b.x), a.y.max(b.y));
         let rect = geo.rect_covering(min - r, max + r);
         let stride = geo.cols as usize + 1;
+        let capsule = Capsule::new(a, b, radius_m);
         for row in rect.min.row..rect.max.row {
             let y = geo.origin_m[1] + (f64::from(row) + 0.5) * geo.resolution_m;
-            if let Some((lo, hi)) = self.row_run(a, b, radius_m, row, y) {
+            if let Some((lo, hi)) = self.row_run(&capsule, y) {
                 f(row as usize * stride, lo, hi)?;
             }
         }
         ControlFlow::Continue(())
     }
 
-    /// First and last column of `row` whose centres lie within `radius_m` of the segment.
-    fn row_run(
-        &self,
-        a: Point2<f64>,
-        b: Point2<f64>,
-        radius_m: f64,
-        row: u32,
-        y: f64,
-    ) -> Option<(usize, usize)> {
+    /// First and last column of the row at height `y` whose centres lie within the capsule.
+    fn row_run(&self, capsule: &Capsule, y: f64) -> Option<(usize, usize)> {
         let geo = &self.geometry;
-        let (x_lo, x_hi) = capsule_row_interval(a, b, radius_m, y)?;
-        let to_col = |x: f64| (x - geo.origin_m[0]) / geo.resolution_m - 0.5;
+        let (x_lo, x_hi) = capsule.row_interval(y)?;
+        let inv_res = 1.0 / geo.resolution_m;
+        let to_col = |x: f64| (x - geo.origin_m[0]) * inv_res - 0.5;
         let last = i64::from(geo.cols) - 1;
-        let mut lo = (to_col(x_lo).ceil() as i64).max(0);
-        let mut hi = (to_col(x_hi).floor() as i64).min(last);
-        let r2 = radius_m * radius_m;
+        let mut lo = ceil_i64(to_col(x_lo)).max(0);
+        let mut hi = floor_i64(to_col(x_hi)).min(last);
+        // `GridGeometry::center_of` of (col, row), with the row's y.
         let inside = |col: i64| {
-            let centre = geo.center_of(terrain::CellIndex::new(col as u32, row));
-            segment_distance_squared(centre, a, b) <= r2
+            let centre = Point2::new(
+                geo.origin_m[0] + ((col as u32) as f64 + 0.5) * geo.resolution_m,
+                y,
+            );
+            capsule.distance_squared(centre) <= capsule.r2
         };
         // Snap both ends to the exact predicate (rounding at ties only moves them by a cell).
         while lo > 0 && lo <= last + 1 && inside(lo - 1) {
@@ -223,6 +221,120 @@ impl FootprintIndex {
     }
 }
 
+/// `x.ceil() as i64` without a call: baseline x86-64 has no rounding instruction, so `ceil`
+/// is a libm call, and the row runs make two per row. Exact for every `x`, NaN to 0 and
+/// saturating like `as`.
+#[inline]
+fn ceil_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
+}
+
+/// `x.floor() as i64`, as [`ceil_i64`].
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
+/// A capsule with the terms every row query of it reuses, computed once per query by the
+/// same operations as before, so every result keeps its bits.
+struct Capsule {
+    a: Point2<f64>,
+    b: Point2<f64>,
+    radius_m: f64,
+    r2: f64,
+    ab: nalgebra::Vector2<f64>,
+    len2: f64,
+    length: f64,
+    /// `ab / length`, zero for a point.
+    u: nalgebra::Vector2<f64>,
+    /// `1 / u` per component, for the row interval.
+    inv_u: nalgebra::Vector2<f64>,
+}
+
+impl Capsule {
+    fn new(a: Point2<f64>, b: Point2<f64>, radius_m: f64) -> Self {
+        let ab = b - a;
+        let length = ab.norm();
+        let u = if length > 0.0 {
+            ab / length
+        } else {
+            nalgebra::Vector2::zeros()
+        };
+        Self {
+            a,
+            b,
+            radius_m,
+            r2: radius_m * radius_m,
+            ab,
+            len2: ab.norm_squared(),
+            length,
+            u,
+            inv_u: u.map(|c| 1.0 / c),
+        }
+    }
+
+    /// `terrain::grid::segment_distance_squared(p, a, b)`, operation for operation.
+    #[inline]
+    fn distance_squared(&self, p: Point2<f64>) -> f64 {
+        let t = if self.len2 > 0.0 {
+            ((p - self.a).dot(&self.ab) / self.len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (p - (self.a + self.ab * t)).norm_squared()
+    }
+
+    /// The x-interval where the horizontal line at `y` meets the capsule.
+    ///
+    /// The capsule is the union of the two end discs and the band of points that project
+    /// onto the segment within `radius_m`; all three are convex and their union is convex,
+    /// so the hull of the three line intersections is the exact intersection. Only a first
+    /// guess: [`FootprintIndex::row_run`] snaps its ends to the exact predicate, so it may
+    /// multiply by reciprocals where the predicate divides.
+    fn row_interval(&self, y: f64) -> Option<(f64, f64)> {
+        let (a, r) = (self.a, self.radius_m);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for c in [self.a, self.b] {
+            let dy = y - c.y;
+            let w2 = r * r - dy * dy;
+            if w2 >= 0.0 {
+                let w = w2.sqrt();
+                lo = lo.min(c.x - w);
+                hi = hi.max(c.x + w);
+            }
+        }
+        if self.length > 0.0 {
+            let u = self.u;
+            let dy = y - a.y;
+            // In local x' = x − a.x: |x'·u.y − dy·u.x| ≤ r (band width), 0 ≤ x'·u.x + dy·u.y ≤ L.
+            let band = clip(
+                (f64::NEG_INFINITY, f64::INFINITY),
+                u.y,
+                self.inv_u.y,
+                -dy * u.x,
+                -r,
+                r,
+            )
+            .and_then(|iv| clip(iv, u.x, self.inv_u.x, dy * u.y, 0.0, self.length));
+            if let Some((b_lo, b_hi)) = band {
+                lo = lo.min(a.x + b_lo);
+                hi = hi.max(a.x + b_hi);
+            }
+        }
+        (lo <= hi).then_some((lo, hi))
+    }
+}
+
 /// The traversability the planner uses for a stored value: unknown for NaN, else clamped.
 #[inline]
 pub fn effective_traversability(value: f32, unknown_traversability: f32) -> f32 {
@@ -233,58 +345,22 @@ pub fn effective_traversability(value: f32, unknown_traversability: f32) -> f32 
     }
 }
 
-/// The x-interval where the horizontal line at `y` meets the capsule around `a`–`b`.
-///
-/// The capsule is the union of the two end discs and the band of points that project onto the
-/// segment within `radius_m`; all three are convex and their union is convex, so the hull of
-/// the three line intersections is the exact intersection.
-fn capsule_row_interval(
-    a: Point2<f64>,
-    b: Point2<f64>,
-    radius_m: f64,
-    y: f64,
+/// Intersects `interval` with `{x : lo ≤ coef·x + offset ≤ hi}`; `inv_coef` is `1 / coef`.
+fn clip(
+    interval: (f64, f64),
+    coef: f64,
+    inv_coef: f64,
+    offset: f64,
+    lo: f64,
+    hi: f64,
 ) -> Option<(f64, f64)> {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for c in [a, b] {
-        let dy = y - c.y;
-        let w2 = radius_m * radius_m - dy * dy;
-        if w2 >= 0.0 {
-            let w = w2.sqrt();
-            lo = lo.min(c.x - w);
-            hi = hi.max(c.x + w);
-        }
-    }
-    let d = b - a;
-    let length = d.norm();
-    if length > 0.0 {
-        let u = d / length;
-        let dy = y - a.y;
-        // In local x' = x − a.x: |x'·u.y − dy·u.x| ≤ r (band width), 0 ≤ x'·u.x + dy·u.y ≤ L.
-        let band = clip(
-            (f64::NEG_INFINITY, f64::INFINITY),
-            u.y,
-            -dy * u.x,
-            -radius_m,
-            radius_m,
-        )
-        .and_then(|iv| clip(iv, u.x, dy * u.y, 0.0, length));
-        if let Some((b_lo, b_hi)) = band {
-            lo = lo.min(a.x + b_lo);
-            hi = hi.max(a.x + b_hi);
-        }
-    }
-    (lo <= hi).then_some((lo, hi))
-}
-
-/// Intersects `interval` with `{x : lo ≤ coef·x + offset ≤ hi}`.
-fn clip(interval: (f64, f64), coef: f64, offset: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
     let (mut x_lo, mut x_hi) = interval;
     if coef.abs() < 1e-12 {
         if offset < lo || offset > hi {
             return None;
         }
     } else {
-        let (p, q) = ((lo - offset) / coef, (hi - offset) / coef);
+        let (p, q) = ((lo - offset) * inv_coef, (hi - offset) * inv_coef);
         x_lo = x_lo.max(p.min(q));
         x_hi = x_hi.min(p.max(q));
     }
@@ -297,6 +373,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use terrain::CellIndex;
+    use terrain::grid::segment_distance_squared;
 
     fn random_grid(rng: &mut ChaCha8Rng) -> Grid<f32> {
         let res = rng.random_range(0.03..0.1);
