@@ -5,8 +5,9 @@
 //! seeds with their spread, and our ratios against each OMPL planner.
 //!
 //! `cargo bench -p navigation --bench ompl`; `OMPL_BENCH_SEEDS=N` sets the number of
-//! seeds (10), `OMPL_BENCH_R_NEAREST=1` adds OMPL's RRT* with r-nearest rewiring. Without
-//! OMPL (Debian `libompl-dev`) it says so and prints ours only.
+//! seeds (10), `OMPL_BENCH_R_NEAREST=0` drops the rows of OMPL's planners with r-nearest
+//! rewiring (their default is k-nearest). Without OMPL (Debian `libompl-dev`) it says so
+//! and prints ours only.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -113,7 +114,7 @@ fn main() {
     let scorer = CostScorer::build(&dir);
     let options = CompareOptions {
         seeds: (0..seeds).collect(),
-        ompl_r_nearest: std::env::var("OMPL_BENCH_R_NEAREST").is_ok_and(|v| v == "1"),
+        ompl_r_nearest: std::env::var("OMPL_BENCH_R_NEAREST").map_or(true, |v| v != "0"),
         ..Default::default()
     };
     // The walker's footprint and objective.

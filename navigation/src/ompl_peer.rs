@@ -467,7 +467,9 @@ pub struct CompareOptions {
     /// Our planner's configuration; `seed` is replaced per run. Its `max_step_m` and
     /// `goal_bias` are what OMPL gets as `range` and goal bias.
     pub rrt: RrtStarConfig,
-    /// Also run both OMPL planners with r-nearest rewiring (rows of their own).
+    /// Also run both OMPL planners with r-nearest rewiring (rows of their own). OMPL's
+    /// default k-nearest RRT* prices `36·ln n` neighbours per state however far they are;
+    /// within the RRT* radius it is much faster, so this is the stronger peer.
     pub ompl_r_nearest: bool,
 }
 
@@ -478,7 +480,7 @@ impl Default for CompareOptions {
             budget: Duration::from_millis(100),
             first_solution_cap: Duration::from_secs(10),
             rrt: RrtStarConfig::default(),
-            ompl_r_nearest: false,
+            ompl_r_nearest: true,
         }
     }
 }
@@ -657,12 +659,19 @@ impl Comparison {
         ));
         let ours = &summaries[0];
         for peer in &summaries[1..] {
+            let cost = if peer.budget_cost.median.is_finite() {
+                format!(
+                    "{:.4}x (shortcut {:.4}x)",
+                    ours.budget_cost.median / peer.budget_cost.median,
+                    self.shortcut_cost().median / peer.budget_cost.median
+                )
+            } else {
+                "- (OMPL has no solution at the median)".to_owned()
+            };
             s.push_str(&format!(
-                "  ours / {:<23} first solution {:.3}x, cost at {budget_ms:.0} ms {:.4}x (shortcut {:.4}x)\n",
+                "  ours / {:<27} first solution {:.3}x, cost at {budget_ms:.0} ms {cost}\n",
                 peer.planner,
                 ours.first_solution_ms.median / peer.first_solution_ms.median,
-                ours.budget_cost.median / peer.budget_cost.median,
-                self.shortcut_cost().median / peer.budget_cost.median,
             ));
         }
         if let Some(why) = &self.peer_missing {

@@ -22,6 +22,12 @@ struct Args {
     /// Skip the in-process mission (the slowest figure).
     #[arg(long)]
     no_mission: bool,
+    /// Skip the RRT* comparison with OMPL (it also runs without OMPL, ours only).
+    #[arg(long)]
+    no_ompl: bool,
+    /// Seeds per map in the OMPL comparison.
+    #[arg(long, default_value_t = 5)]
+    ompl_seeds: u64,
 }
 
 /// Median wall time of `runs` calls, seconds.
@@ -158,6 +164,125 @@ fn planning(
         "rrt_star_within_5pct_of_grid_optimum_ms".into(),
         median(&mut within) * 1e3,
     );
+    Ok(())
+}
+
+/// Ground-truth traversability of a bundled world and its walker task.
+fn world_traversability(
+    name: &str,
+    seed: u64,
+) -> anyhow::Result<(terrain::Grid<f32>, Point2<f64>, Point2<f64>)> {
+    let scenario = sim::Scenario::builtin(name, seed)?;
+    let world = sim::World::new(&scenario)?;
+    let geometry = scenario.map_geometry();
+    let elevation =
+        ElevationMap::from_heights(geometry, world.ground_truth_heights(&geometry), 1e-4)?;
+    let map = TraversabilityMap::compute(&elevation, &TraversabilityParams::default());
+    let ([sx, sy], [gx, gy]) = (scenario.walker.start_xy_m, scenario.walker.goal_xy_m);
+    Ok((map.traversability, Point2::new(sx, sy), Point2::new(gx, gy)))
+}
+
+/// Our RRT* against OMPL's RRT* and Informed RRT* on the same grids, footprint check and
+/// objective (`navigation::ompl_peer`, the figures of `cargo bench --bench ompl`): median
+/// time to the first solution and cost at 100 ms per map, and our ratios.
+fn rrt_star_vs_ompl(figures: &mut BTreeMap<String, f64>, seeds: u64) -> anyhow::Result<()> {
+    use navigation::ompl_peer::{self, CompareOptions, OmplPeer, PeerProblem};
+    let dir = std::env::temp_dir().join("tandem-ompl-peer");
+    let peer = OmplPeer::build(&dir);
+    if let Err(e) = &peer {
+        println!("OMPL comparison: ours only ({e})");
+    }
+    let params = navigation::TraversabilityParams {
+        footprint_radius_m: 0.28,
+        ..Default::default()
+    };
+    let options = CompareOptions {
+        seeds: (0..seeds).collect(),
+        ..Default::default()
+    };
+    let (scaffold, s_start, s_goal) = world_traversability("scaffold", 1)?;
+    let (rubble, r_start, r_goal) = world_traversability("rubble", 1)?;
+    let field = ompl_peer::obstacle_field(10.0, 0.05, 40, 3);
+    let maps = [
+        ("scaffold", &scaffold, s_start, s_goal),
+        ("rubble", &rubble, r_start, r_goal),
+        (
+            "field",
+            &field,
+            Point2::new(0.6, 0.6),
+            Point2::new(9.4, 9.4),
+        ),
+    ];
+    for (name, grid, start, goal) in maps {
+        let problem = PeerProblem {
+            traversability: grid,
+            params,
+            start,
+            goal,
+            max_step_m: options.rrt.max_step_m,
+            goal_bias: options.rrt.goal_bias,
+        };
+        let comparison = ompl_peer::compare(name, &problem, peer.as_ref(), &dir, &options)?;
+        print!("{}", comparison.table());
+        for summary in comparison.summaries() {
+            let key = match summary.planner.as_str() {
+                "ours RRT*" => "rrt_star",
+                "OMPL RRT*" => "ompl_rrt_star",
+                "OMPL InformedRRT*" => "ompl_informed_rrt_star",
+                "OMPL RRT* r-nearest" => "ompl_rrt_star_r_nearest",
+                "OMPL InformedRRT* r-nearest" => "ompl_informed_rrt_star_r_nearest",
+                _ => continue,
+            };
+            // A median without a solution is +inf, which JSON cannot hold: the solved
+            // fraction says it instead.
+            let finite = |v: f64| v.is_finite().then_some(v);
+            if let Some(ms) = finite(summary.first_solution_ms.median) {
+                figures.insert(format!("{key}_{name}_first_solution_ms"), ms);
+            }
+            if let Some(cost) = finite(summary.budget_cost.median) {
+                figures.insert(format!("{key}_{name}_cost_at_100ms"), cost);
+            }
+            figures.insert(
+                format!("{key}_{name}_solved_at_100ms_fraction"),
+                summary.budget_cost.count as f64 / summary.budget_cost.of as f64,
+            );
+        }
+        // Ratios only where both medians exist (OMPL's k-nearest planners have no rubble
+        // solution at 100 ms).
+        let ours = comparison.summary("ours RRT*").context("our row")?;
+        let mut ratio = |key: String, ours: f64, theirs: f64| {
+            if ours.is_finite() && theirs.is_finite() {
+                figures.insert(key, ours / theirs);
+            }
+        };
+        for (label, key) in [
+            ("OMPL RRT*", "ompl_rrt_star"),
+            ("OMPL RRT* r-nearest", "ompl_rrt_star_r_nearest"),
+        ] {
+            if let Some(rrt) = comparison.summary(label) {
+                ratio(
+                    format!("rrt_star_{name}_first_solution_vs_{key}"),
+                    ours.first_solution_ms.median,
+                    rrt.first_solution_ms.median,
+                );
+            }
+        }
+        for (label, key) in [
+            ("OMPL InformedRRT*", "ompl_informed_rrt_star"),
+            (
+                "OMPL InformedRRT* r-nearest",
+                "ompl_informed_rrt_star_r_nearest",
+            ),
+        ] {
+            if let Some(informed) = comparison.summary(label) {
+                ratio(
+                    format!("rrt_star_{name}_cost_at_100ms_vs_{key}"),
+                    ours.budget_cost.median,
+                    informed.budget_cost.median,
+                );
+            }
+        }
+    }
     Ok(())
 }
 
@@ -313,6 +438,9 @@ async fn main() -> anyhow::Result<()> {
     fusion(&mut figures, geometry);
     let traversability = traversability(&mut figures, &elevation);
     planning(&mut figures, &traversability)?;
+    if !args.no_ompl {
+        rrt_star_vs_ompl(&mut figures, args.ompl_seeds)?;
+    }
     ray_casting(&mut figures, &scenario)?;
     localization(&mut figures)?;
     bundle_adjustment(&mut figures)?;
