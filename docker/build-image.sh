@@ -8,9 +8,11 @@ cargo build --release --manifest-path "$root/Cargo.toml" --bin map-server --bin 
 target="${CARGO_TARGET_DIR:-$root/target}/release"
 rootfs="$here/rootfs"
 rm -rf "$rootfs"
-mkdir -p "$rootfs/usr/local/bin" "$rootfs/data" "$rootfs/out" "$rootfs/tmp"
+mkdir -p "$rootfs/usr/local/bin" "$rootfs/data" "$rootfs/out" "$rootfs/state" "$rootfs/tmp"
 for bin in map-server drone-agent walker-agent; do
   cp "$target/$bin" "$rootfs/usr/local/bin/"
+  # Line tables are for debugging on the build machine; the image ships without them.
+  strip --strip-unneeded "$rootfs/usr/local/bin/$bin"
   # Every library the binary links, at the same path, plus the dynamic loader.
   ldd "$target/$bin" | awk '/=>/ {print $3} /^[[:space:]]*\/.*ld-linux/ {print $1}' | while read -r lib; do
     [ -n "$lib" ] && [ -e "$lib" ] && cp --parents -L -n "$lib" "$rootfs/"

@@ -18,17 +18,22 @@ services:
     <<: *common
     entrypoint: ["/usr/local/bin/drone-agent"]
     command: ["--connect", "tcp/map-server:7447", "--team", "demo", "--robot", "drone1", "--scenario", "${TANDEM_SCENARIO:-scaffold}",
-              "--seed", "${TANDEM_SEED:-1}", "--rate", "${TANDEM_RATE:-5}", "--epoch-unix-s", "${TANDEM_EPOCH:?set TANDEM_EPOCH}"]
+              "--seed", "${TANDEM_SEED:-1}", "--rate", "${TANDEM_RATE:-5}", "--epoch-unix-s", "${TANDEM_EPOCH:?set TANDEM_EPOCH}",
+              "--outbox", "/state/outbox.redb"]
+    volumes: ["drone-state:/state"]
     depends_on: [map-server]
   walker:
     <<: *common
     entrypoint: ["/usr/local/bin/walker-agent"]
     command: ["--connect", "tcp/map-server:7447", "--team", "demo", "--robot", "walker1", "--scenario", "${TANDEM_SCENARIO:-scaffold}",
               "--seed", "${TANDEM_SEED:-1}", "--mode", "${TANDEM_MODE:-concurrent}", "--rate", "${TANDEM_RATE:-5}",
-              "--epoch-unix-s", "${TANDEM_EPOCH:?set TANDEM_EPOCH}", "--out", "/out"]
-    volumes: ["${TANDEM_OUT:-./out}:/out"]
+              "--epoch-unix-s", "${TANDEM_EPOCH:?set TANDEM_EPOCH}", "--out", "/out",
+              "--outbox", "/state/outbox.redb"]
+    volumes: ["${TANDEM_OUT:-./out}:/out", "walker-state:/state"]
     depends_on: [map-server]
 networks:
   wlan: {}
 volumes:
   server-data: {}
+  drone-state: {}
+  walker-state: {}

@@ -17,7 +17,7 @@ use link::{
 use protocol::{DepthBatch, Keyframe, RobotId, StreamKind, TerrainPatch, WireMessage};
 use tokio::sync::watch;
 use tracing::{info, warn};
-use zenoh::{Session, Wait};
+use zenoh::Session;
 
 use crate::config::ServerConfig;
 use crate::fusion::TeamTerrain;
@@ -133,12 +133,13 @@ pub async fn run(
         };
         match first {
             Some(arrived) => {
+                peers.input();
                 let mut turn = vec![arrived];
                 streams.drain_into(&mut turn, MAX_INPUTS_PER_COMMIT);
                 state.commit_and_take(turn, &streams)?;
             }
             None => {
-                peers.log(&session);
+                peers.log();
                 state.tick(&config, &clock, &publisher)?;
             }
         }
@@ -216,26 +217,43 @@ impl Arrived {
     }
 }
 
-/// Says every half minute while no robot is connected, so a server nobody reaches says
-/// so instead of waiting in silence.
+/// Says every half minute while no robot input has come for that long, so a server that
+/// nobody reaches says so instead of waiting in silence.
 struct PeerWatch {
+    last_input: Instant,
     next_log: Instant,
+    any_input: bool,
 }
 
 impl PeerWatch {
+    const QUIET: Duration = Duration::from_secs(30);
+
     fn new() -> Self {
         Self {
-            next_log: Instant::now() + Duration::from_secs(10),
+            last_input: Instant::now(),
+            next_log: Instant::now() + Self::QUIET,
+            any_input: false,
         }
     }
 
-    fn log(&mut self, session: &Session) {
-        if Instant::now() < self.next_log {
+    fn input(&mut self) {
+        self.last_input = Instant::now();
+        self.any_input = true;
+    }
+
+    fn log(&mut self) {
+        let now = Instant::now();
+        if now < self.next_log || now.duration_since(self.last_input) < Self::QUIET {
             return;
         }
-        self.next_log = Instant::now() + Duration::from_secs(30);
-        if session.info().peers_zid().wait().next().is_none() {
-            info!("waiting for robots: none connected yet");
+        self.next_log = now + Self::QUIET;
+        if self.any_input {
+            info!(
+                silent_s = now.duration_since(self.last_input).as_secs(),
+                "waiting for robots: no input lately"
+            );
+        } else {
+            info!("waiting for robots: no input yet");
         }
     }
 }

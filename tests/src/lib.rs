@@ -12,7 +12,9 @@ use anyhow::Context;
 use link::{Clock, LinkConfig};
 use protocol::{RobotId, TeamId};
 pub mod faults;
+pub mod matrix;
 pub mod netns;
+pub mod proxy;
 
 use walker_agent::{MissionReport, Mode, PlannerKind, PoseSource, StreamSummary, WalkerConfig};
 
@@ -374,7 +376,8 @@ pub fn run_as_processes(opts: &MissionOptions, bin_dir: &Path) -> anyhow::Result
 pub struct Program {
     name: String,
     child: Child,
-    log: Arc<Mutex<Vec<String>>>,
+    /// Each stderr line with when it arrived.
+    log: Arc<Mutex<Vec<(Instant, String)>>>,
     stdout: Arc<Mutex<String>>,
     pumps: Vec<std::thread::JoinHandle<()>>,
 }
@@ -396,7 +399,7 @@ impl Program {
             pumps.push(std::thread::spawn(move || {
                 for line in BufReader::new(err).lines().map_while(Result::ok) {
                     eprintln!("[{prefix}] {line}");
-                    lock(&log).push(line);
+                    lock(&log).push((Instant::now(), line));
                 }
             }));
         }
@@ -428,7 +431,7 @@ impl Program {
     pub fn wait_for_log(&mut self, needle: &str, timeout: Duration) -> anyhow::Result<()> {
         let deadline = Instant::now() + timeout;
         loop {
-            if lock(&self.log).iter().any(|l| l.contains(needle)) {
+            if lock(&self.log).iter().any(|(_, l)| l.contains(needle)) {
                 return Ok(());
             }
             if let Some(status) = self.child.try_wait()? {
@@ -445,8 +448,20 @@ impl Program {
     pub fn log_count(&self, needle: &str) -> usize {
         lock(&self.log)
             .iter()
-            .filter(|l| l.contains(needle))
+            .filter(|(_, l)| l.contains(needle))
             .count()
+    }
+
+    /// When the first line containing any of `needles` arrived at or after `after`.
+    pub fn first_log_after(&self, needles: &[&str], after: Instant) -> Option<Instant> {
+        lock(&self.log)
+            .iter()
+            .find(|(t, l)| *t >= after && needles.iter().any(|n| l.contains(n)))
+            .map(|(t, _)| *t)
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
     }
 
     /// Waits for the program to exit; an error (and the program killed) after `timeout`.

@@ -516,10 +516,12 @@ impl Walker {
             return (VelocityCommand::default(), FollowStatus::NoPath);
         };
         if self.navigator.is_due(self.now_s, changed, cost) {
+            let planning_started = std::time::Instant::now();
             let decision = self.navigator.plan(self.now_s, robot, cost);
             tracing::debug!(
                 t_s = self.now_s,
                 ?decision,
+                ms = planning_started.elapsed().as_secs_f64() * 1e3,
                 x = robot.x,
                 y = robot.y,
                 "planning round"
