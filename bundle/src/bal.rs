@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use thiserror::Error;
@@ -57,6 +57,19 @@ pub struct Perturbation {
     pub rotation_sigma_deg: f64,
     pub translation_sigma_m: f64,
     pub point_sigma_m: f64,
+    pub seed: u64,
+}
+
+/// Seeded bounded noise for a hard start: each camera turns about its centre by an angle
+/// drawn uniformly in `[0, max_rotation_deg]` about a uniformly random axis, then its
+/// centre and every point move by a length drawn uniformly in `[0, max_*_m]` in a
+/// uniformly random direction. Bounds, unlike Gaussian sigmas, say exactly how far from
+/// the optimum a start may be, which is what "converges from any start up to ..." needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundedPerturbation {
+    pub max_rotation_deg: f64,
+    pub max_translation_m: f64,
+    pub max_point_m: f64,
     pub seed: u64,
 }
 
@@ -250,6 +263,32 @@ impl BalProblem {
         }
         for p in &mut self.points {
             *p += draw(&pt);
+        }
+    }
+
+    /// Adds seeded bounded noise to cameras and points (see [`BoundedPerturbation`]).
+    /// The same seed gives the same problem on every machine (ChaCha8).
+    pub fn perturb_bounded(&mut self, perturbation: &BoundedPerturbation) {
+        let mut rng = ChaCha8Rng::seed_from_u64(perturbation.seed);
+        let rot = perturbation.max_rotation_deg.to_radians();
+        let mut draw = |max: f64| {
+            let v: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(&mut rng));
+            let length = max * rng.random::<f64>();
+            // A standard normal vector points in a uniformly random direction.
+            Vector3::from(v)
+                .try_normalize(1e-12)
+                .unwrap_or_else(Vector3::x)
+                * length
+        };
+        for (pose, _) in &mut self.cameras {
+            let centre = pose.inverse_transform_point(&Point3::origin());
+            let rotation = UnitQuaternion::from_scaled_axis(draw(rot)) * pose.rotation;
+            let centre = centre + draw(perturbation.max_translation_m);
+            let t = -(rotation * centre.coords);
+            *pose = Isometry3::from_parts(Translation3::from(t), rotation);
+        }
+        for p in &mut self.points {
+            *p += draw(perturbation.max_point_m);
         }
     }
 

@@ -7,8 +7,10 @@
 //! a pose as read. Tandem's `vision::Camera` frame is x right, y down, z forward.
 
 pub mod bal;
+pub mod ceres;
 mod geometry;
 mod loss;
+mod parallel;
 mod problem;
 mod projection;
 mod schur;

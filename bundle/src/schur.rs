@@ -2,9 +2,11 @@
 //! problem, so every block has a precomputed slot) and its assembly into the skyline.
 
 use std::collections::HashMap;
+use std::ops::Range;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
+use crate::parallel::{run_each, split_at_ends};
 use crate::problem::Problem;
 use crate::projection::Projection;
 use crate::skyline::Skyline;
@@ -19,7 +21,8 @@ pub(crate) type CamPt = SMatrix<f64, CB, 3>;
 pub(crate) struct Reduced {
     dim: usize,
     n_free: usize,
-    /// Per point, its observations from free poses as (observation, slot), by slot.
+    /// Per point, its observations from free poses as (position in the point grouping,
+    /// slot), by slot.
     point_start: Vec<usize>,
     entries: Vec<(usize, usize)>,
     /// Per point, the block of each pair (k, l <= k) of its entries.
@@ -46,19 +49,18 @@ pub(crate) struct Normal<'a> {
 }
 
 impl Reduced {
+    /// The pattern of `problem`'s reduced camera system. `point_start`/`point_obs` group
+    /// the observations by point (see the solver); the camera-point blocks `W` are
+    /// indexed by position in that grouping.
     pub fn new<C: Projection>(
         problem: &Problem<C>,
         slot: &[Option<usize>],
         n_free: usize,
         dim: usize,
+        point_start: &[usize],
+        point_obs: &[usize],
     ) -> Self {
         let n_points = problem.points.len();
-        let mut per_point: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_points];
-        for (k, o) in problem.observations.iter().enumerate() {
-            if let Some(s) = slot[o.pose] {
-                per_point[o.point].push((k, s));
-            }
-        }
         let mut index: HashMap<(usize, usize), usize> = HashMap::new();
         let mut blocks = Vec::new();
         let mut block_of = |row: usize, col: usize| {
@@ -68,17 +70,24 @@ impl Reduced {
             })
         };
         let diagonal: Vec<usize> = (0..n_free).map(|s| block_of(s, s)).collect();
-        let (mut point_start, mut entries) = (vec![0], Vec::new());
+        let (mut entry_start, mut entries) = (vec![0], Vec::new());
         let (mut pair_start, mut pairs) = (vec![0], Vec::new());
-        for mut list in per_point {
+        let mut list = Vec::new();
+        for j in 0..n_points {
+            list.clear();
+            for pos in point_start[j]..point_start[j + 1] {
+                if let Some(s) = slot[problem.observations[point_obs[pos]].pose] {
+                    list.push((pos, s));
+                }
+            }
             list.sort_by_key(|&(_, s)| s);
             for (k, &(_, sk)) in list.iter().enumerate() {
                 for &(_, sl) in &list[..=k] {
                     pairs.push(block_of(sk, sl));
                 }
             }
-            entries.extend(list);
-            point_start.push(entries.len());
+            entries.extend_from_slice(&list);
+            entry_start.push(entries.len());
             pair_start.push(pairs.len());
         }
         let prior_blocks = problem
@@ -98,7 +107,7 @@ impl Reduced {
         Self {
             dim,
             n_free,
-            point_start,
+            point_start: entry_start,
             entries,
             pair_start,
             pairs,
@@ -116,65 +125,65 @@ impl Reduced {
         self.sky.stored()
     }
 
-    /// Free observations of point `j` as (observation, slot).
-    pub fn point_entries(&self, j: usize) -> &[(usize, usize)] {
+    /// Free observations of point `j` as (position in the point grouping, slot).
+    fn point_entries(&self, j: usize) -> &[(usize, usize)] {
         &self.entries[self.point_start[j]..self.point_start[j + 1]]
     }
 
     /// Solves the damped system for the camera steps (`None` when not positive
     /// definite) and returns the damped inverse point blocks for back-substitution.
+    /// The points' Schur terms are summed over `ranges` in parallel, each range into
+    /// its own copy of the blocks.
     pub fn solve(
         &mut self,
         eq: &Normal<'_>,
-        damp: impl Fn(f64) -> f64,
+        damp: impl Fn(f64) -> f64 + Sync,
+        ranges: &[Range<usize>],
     ) -> Option<(Vec<CamVec>, Vec<Matrix3<f64>>)> {
         let d = self.dim;
-        self.values.iter_mut().for_each(|b| b.fill(0.0));
-        let mut rhs = vec![0.0; self.n_free * d];
+        let n_blocks = self.blocks.len();
+        let mut v_inv = vec![Matrix3::zeros(); eq.v.len()];
+        let mut own = std::mem::take(&mut self.values);
+        own.iter_mut().for_each(|b| b.fill(0.0));
+        let mut accumulators = vec![own];
+        accumulators.extend((1..ranges.len()).map(|_| vec![CamMat::zeros(); n_blocks]));
+        let pieces = split_at_ends(&mut v_inv, ranges.iter().map(|r| r.end));
+        let jobs: Vec<_> = ranges
+            .iter()
+            .cloned()
+            .zip(pieces)
+            .zip(accumulators)
+            .collect();
+        let this = &*self;
+        let parts = run_each(jobs, |((range, v_inv), mut values)| {
+            let mut rhs = vec![0.0; this.n_free * d];
+            this.eliminate_points(eq, &damp, range, v_inv, &mut values, &mut rhs);
+            (values, rhs)
+        });
+        let mut parts = parts.into_iter();
+        let (mut values, mut rhs) = parts.next()?;
+        for (other_values, other_rhs) in parts {
+            for (a, b) in values.iter_mut().zip(&other_values) {
+                *a += b;
+            }
+            for (a, b) in rhs.iter_mut().zip(&other_rhs) {
+                *a += b;
+            }
+        }
         for (s, (u, g)) in eq.u.iter().zip(eq.gc).enumerate() {
-            let block = &mut self.values[self.diagonal[s]];
+            let block = &mut values[self.diagonal[s]];
             *block += u;
             for i in 0..d {
                 block[(i, i)] += damp(u[(i, i)]);
-                rhs[s * d + i] = -g[i];
+                rhs[s * d + i] -= g[i];
             }
         }
         for (cross, block) in eq.cross.iter().zip(&self.prior_blocks) {
             if let (Some(c), Some(b)) = (cross, block) {
-                self.values[*b] += c;
+                values[*b] += c;
             }
         }
-        let mut v_inv = Vec::with_capacity(eq.v.len());
-        let mut y: Vec<CamPt> = Vec::new();
-        for (j, v) in eq.v.iter().enumerate() {
-            let mut vd = *v;
-            for i in 0..3 {
-                vd[(i, i)] += damp(v[(i, i)]);
-            }
-            let inv = vd
-                .cholesky()
-                .map(|c| c.inverse())
-                .unwrap_or_else(Matrix3::zeros);
-            v_inv.push(inv);
-            let entries = &self.entries[self.point_start[j]..self.point_start[j + 1]];
-            y.clear();
-            y.extend(entries.iter().map(|&(k, _)| eq.w[k] * inv));
-            let mut pair = self.pair_start[j];
-            for (k, &(_, sk)) in entries.iter().enumerate() {
-                let add = y[k] * eq.gp[j];
-                for i in 0..d {
-                    rhs[sk * d + i] += add[i];
-                }
-                for (l, &(ol, sl)) in entries[..=k].iter().enumerate() {
-                    let mut b = y[k] * eq.w[ol].transpose();
-                    if sl == sk && l != k {
-                        b += b.transpose();
-                    }
-                    self.values[self.pairs[pair]] -= b;
-                    pair += 1;
-                }
-            }
-        }
+        self.values = values;
         self.fill_skyline();
         if !self.sky.factorize() {
             return None;
@@ -188,6 +197,76 @@ impl Reduced {
             })
             .collect();
         Some((cameras, v_inv))
+    }
+
+    /// The Schur terms of the points in `range`: `-W V^-1 W^T` into `values`,
+    /// `W V^-1 g_p` into `rhs`, and each damped `V^-1` into `v_inv` (indexed from
+    /// `range.start`).
+    fn eliminate_points(
+        &self,
+        eq: &Normal<'_>,
+        damp: &impl Fn(f64) -> f64,
+        range: Range<usize>,
+        v_inv: &mut [Matrix3<f64>],
+        values: &mut [CamMat],
+        rhs: &mut [f64],
+    ) {
+        let d = self.dim;
+        let mut y: Vec<CamPt> = Vec::new();
+        for (j, inv_out) in range.zip(v_inv.iter_mut()) {
+            let v = &eq.v[j];
+            let mut vd = *v;
+            for i in 0..3 {
+                vd[(i, i)] += damp(v[(i, i)]);
+            }
+            let inv = vd
+                .cholesky()
+                .map(|c| c.inverse())
+                .unwrap_or_else(Matrix3::zeros);
+            *inv_out = inv;
+            let entries = self.point_entries(j);
+            y.clear();
+            y.extend(entries.iter().map(|&(pos, _)| eq.w[pos] * inv));
+            let mut pair = self.pair_start[j];
+            for (k, &(_, sk)) in entries.iter().enumerate() {
+                let add = y[k] * eq.gp[j];
+                for i in 0..d {
+                    rhs[sk * d + i] += add[i];
+                }
+                for (l, &(pl, sl)) in entries[..=k].iter().enumerate() {
+                    let mut b = y[k] * eq.w[pl].transpose();
+                    if sl == sk && l != k {
+                        b += b.transpose();
+                    }
+                    values[self.pairs[pair]] -= b;
+                    pair += 1;
+                }
+            }
+        }
+    }
+
+    /// The point steps `V^-1 (-g_p - W^T dc)` for camera steps `cameras`, over `ranges`
+    /// in parallel.
+    pub fn back_substitute(
+        &self,
+        eq: &Normal<'_>,
+        cameras: &[CamVec],
+        v_inv: &[Matrix3<f64>],
+        ranges: &[Range<usize>],
+    ) -> Vec<Vector3<f64>> {
+        let mut points = vec![Vector3::zeros(); v_inv.len()];
+        let pieces = split_at_ends(&mut points, ranges.iter().map(|r| r.end));
+        let jobs: Vec<_> = ranges.iter().cloned().zip(pieces).collect();
+        run_each(jobs, |(range, out)| {
+            for (j, p) in range.zip(out.iter_mut()) {
+                let mut b = -eq.gp[j];
+                for &(pos, s) in self.point_entries(j) {
+                    b -= eq.w[pos].transpose() * cameras[s];
+                }
+                *p = v_inv[j] * b;
+            }
+        });
+        points
     }
 
     fn fill_skyline(&mut self) {

@@ -1,12 +1,28 @@
-//! Levenberg-Marquardt with the Schur complement on the points.
+//! Levenberg-Marquardt with the Schur complement on the points and embedded point
+//! iterations.
 //!
 //! Each iteration linearizes every residual once (analytic Jacobians, IRLS weights for
 //! the robust loss), eliminates the 3x3 point blocks, factorizes the reduced camera
 //! system (skyline Cholesky in keyframe order: banded for a trajectory, dense at worst)
 //! and back-substitutes the points. The trust region follows Ceres' LM: damping
-//! `lambda * diag(J^T J)` with the diagonal clamped to `[1e-6, 1e32]`.
+//! `lambda * diag(J^T J)` with the diagonal clamped to `[1e-6, 1e32]`, the radius (here
+//! `1 / lambda`) scaled by `max(1/3, 1 - (2 rho - 1)^3)` on success and halved, then
+//! quartered, ... on failure.
+//!
+//! After the step every point is re-solved on its own with the cameras held (a few
+//! damped Gauss-Newton steps of its 3x3 problem; Ceres calls these inner iterations).
+//! Far from the optimum the linear model of a point's response to a camera step is poor:
+//! the joint step moves points along tangents of their (curved) valleys, and some fly off
+//! or cross behind a camera into a spurious basin. Re-solving the points makes the
+//! iteration behave like variable projection, which converges from much farther away,
+//! for about one more residual pass per iteration. The gain ratio then credits the step
+//! with the model decrease plus what the point iterations gained, as Ceres does.
+//!
+//! Linearization, the Schur complement, evaluation and the point iterations run over
+//! contiguous point ranges on [`SolverOptions::threads`] threads; the factorization of
+//! the (small) reduced camera system stays on one.
 
-use std::ops::AddAssign;
+use std::ops::{AddAssign, Range};
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, SVector, Vector2, Vector3, Vector6};
@@ -15,16 +31,22 @@ use tracing::debug;
 
 use crate::geometry::{adjoint, retract, rotation_matrix, skew, so3_left_jacobian_inv};
 use crate::loss::RobustLoss;
-use crate::problem::{InverseDepthResidual, Observation, PosePrior, Problem, RelativePrior};
+use crate::parallel::{balanced_ranges, run_each, split_at_ends};
+use crate::problem::{InverseDepthResidual, PosePrior, Problem, RelativePrior};
 use crate::projection::Projection;
 use crate::schur::{CB, CamMat, CamPt, CamVec, Normal, Reduced};
 
 const MIN_DIAGONAL: f64 = 1e-6;
 const MAX_DIAGONAL: f64 = 1e32;
 const MAX_LAMBDA: f64 = 1e16;
+/// Fewer observations than this per thread are not worth a thread.
+const MIN_OBSERVATIONS_PER_THREAD: usize = 4096;
+/// A point iteration that lowers the point's cost by less than this fraction ends them.
+const POINT_FUNCTION_TOLERANCE: f64 = 1e-6;
 
-/// Stopping rules and the robust loss; the defaults are Ceres' defaults.
+/// Stopping rules, the robust loss and the work split; the LM defaults are Ceres'.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SolverOptions {
     pub max_iterations: usize,
     pub loss: RobustLoss,
@@ -42,6 +64,15 @@ pub struct SolverOptions {
     pub initial_lambda: f64,
     /// Stop as soon as the plain RMS reprojection error reaches this (benchmarks).
     pub stop_at_rms_px: Option<f64>,
+    /// Stop as soon as the cost reaches this (benchmarks: time to a peer's final cost).
+    pub stop_at_cost: Option<f64>,
+    /// Gauss-Newton iterations of each point on its own after every step, cameras held
+    /// (0: none, plain LM).
+    pub point_iterations: usize,
+    /// Threads for linearization, the Schur complement, evaluation and the point
+    /// iterations (1: all on the calling thread). Results differ between thread counts
+    /// only by the order of floating-point sums.
+    pub threads: usize,
 }
 
 impl Default for SolverOptions {
@@ -55,6 +86,9 @@ impl Default for SolverOptions {
             parameter_tolerance: 1e-8,
             initial_lambda: 1e-4,
             stop_at_rms_px: None,
+            stop_at_cost: None,
+            point_iterations: 5,
+            threads: 1,
         }
     }
 }
@@ -66,6 +100,7 @@ pub enum Termination {
     GradientTolerance,
     ParameterTolerance,
     TargetRms,
+    TargetCost,
     MaxIterations,
     /// The damping grew without finding a step that lowers the cost.
     NoProgress,
@@ -89,7 +124,7 @@ pub struct Summary {
     pub termination: Termination,
 }
 
-impl<C: Projection> Problem<C> {
+impl<C: Projection + Send + Sync> Problem<C> {
     /// Optimizes the free poses, their intrinsics (if the model has any) and the points.
     pub fn solve(&mut self, options: &SolverOptions) -> Summary {
         let start = Instant::now();
@@ -143,6 +178,15 @@ impl Evaluation {
     }
 }
 
+impl AddAssign for Evaluation {
+    fn add_assign(&mut self, other: Self) {
+        self.cost += other.cost;
+        self.squared_px += other.squared_px;
+        self.valid += other.valid;
+        self.invalid += other.invalid;
+    }
+}
+
 /// The normal equations at one state, kept while the damping changes.
 struct Linearization {
     eval: Evaluation,
@@ -150,9 +194,25 @@ struct Linearization {
     gc: Vec<CamVec>,
     v: Vec<Matrix3<f64>>,
     gp: Vec<Vector3<f64>>,
+    /// Camera-point blocks in point-major order (see [`Solver::point_obs`]).
     w: Vec<CamPt>,
     /// Prior cross blocks (row slot > column slot), by prior.
     cross: Vec<Option<CamMat>>,
+}
+
+/// The camera-side sums of one point range.
+struct CameraSums {
+    eval: Evaluation,
+    u: Vec<CamMat>,
+    gc: Vec<CamVec>,
+}
+
+/// One point's cost, normal equations and plain squared pixel error at a position.
+struct PointNormal {
+    cost: f64,
+    h: Matrix3<f64>,
+    g: Vector3<f64>,
+    squared_px: f64,
 }
 
 struct Solver<'a, C: Projection> {
@@ -163,9 +223,16 @@ struct Solver<'a, C: Projection> {
     n_free: usize,
     reduced: Reduced,
     state: State<C>,
+    /// Observations grouped by point: those of point `j` are
+    /// `point_obs[point_start[j]..point_start[j + 1]]`. Per-observation data of the
+    /// linearization is stored in this order, so a point range owns a contiguous slice.
+    point_start: Vec<usize>,
+    point_obs: Vec<usize>,
+    /// Point ranges, one per thread.
+    ranges: Vec<Range<usize>>,
 }
 
-impl<'a, C: Projection> Solver<'a, C> {
+impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
     fn new(problem: &'a Problem<C>, options: &SolverOptions) -> Self {
         let dim = 6 + C::INTRINSICS.min(CB - 6);
         let mut slot = vec![None; problem.poses.len()];
@@ -176,10 +243,30 @@ impl<'a, C: Projection> Solver<'a, C> {
                 n_free += 1;
             }
         }
-        let reduced = Reduced::new(problem, &slot, n_free, dim);
+        let n_points = problem.points.len();
+        let mut point_start = vec![0; n_points + 1];
+        for o in &problem.observations {
+            point_start[o.point + 1] += 1;
+        }
+        for j in 0..n_points {
+            point_start[j + 1] += point_start[j];
+        }
+        let mut next = point_start.clone();
+        let mut point_obs = vec![0; problem.observations.len()];
+        for (k, o) in problem.observations.iter().enumerate() {
+            point_obs[next[o.point]] = k;
+            next[o.point] += 1;
+        }
+        let threads = options.threads.clamp(
+            1,
+            (problem.observations.len() / MIN_OBSERVATIONS_PER_THREAD).max(1),
+        );
+        let ranges = balanced_ranges(&point_start, threads);
+        let reduced = Reduced::new(problem, &slot, n_free, dim, &point_start, &point_obs);
         debug!(
             free_poses = n_free,
             profile = reduced.profile(),
+            threads = ranges.len(),
             "reduced camera system"
         );
         let state = State {
@@ -195,6 +282,9 @@ impl<'a, C: Projection> Solver<'a, C> {
             n_free,
             reduced,
             state,
+            point_start,
+            point_obs,
+            ranges,
         }
     }
 
@@ -229,6 +319,13 @@ impl<'a, C: Projection> Solver<'a, C> {
             {
                 break Termination::TargetRms;
             }
+            if self
+                .options
+                .stop_at_cost
+                .is_some_and(|t| lin.eval.cost <= t)
+            {
+                break Termination::TargetCost;
+            }
             if summary.iterations >= self.options.max_iterations {
                 break Termination::MaxIterations;
             }
@@ -236,7 +333,10 @@ impl<'a, C: Projection> Solver<'a, C> {
                 break Termination::GradientTolerance;
             }
             summary.iterations += 1;
-            let Some(step) = self.compute_step(&lin, lambda) else {
+            let step = self
+                .compute_step(&lin, lambda)
+                .filter(|s| s.model_decrease > 0.0 && s.model_decrease.is_finite());
+            let Some(step) = step else {
                 lambda *= nu;
                 nu *= 2.0;
                 if lambda > MAX_LAMBDA {
@@ -250,19 +350,23 @@ impl<'a, C: Projection> Solver<'a, C> {
             {
                 break Termination::ParameterTolerance;
             }
-            let candidate = self.apply(&step);
-            let eval = self.evaluate(&candidate);
+            let mut candidate = self.apply(&step);
+            let (stepped, eval) = self.evaluate_candidate(&mut candidate);
             let actual = lin.eval.cost - eval.cost;
-            let rho = actual / step.model_decrease;
+            // The point iterations' gain is credited to the model, so rho still measures
+            // how well the quadratic model predicted the step (Ceres' inner iterations).
+            let model_decrease = step.model_decrease + (stepped.cost - eval.cost);
+            let rho = actual / model_decrease;
             let valid = eval.invalid <= lin.eval.invalid && eval.cost.is_finite();
             debug!(
                 iteration = summary.iterations,
                 cost = eval.cost,
+                step_cost = stepped.cost,
                 rho,
                 lambda,
                 "lm step"
             );
-            if valid && step.model_decrease > 0.0 && rho > 1e-3 {
+            if valid && rho > 1e-3 {
                 self.state = candidate;
                 summary.successful_steps += 1;
                 lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
@@ -312,12 +416,53 @@ impl<'a, C: Projection> Solver<'a, C> {
         (poses + points).sqrt()
     }
 
-    fn evaluate(&self, state: &State<C>) -> Evaluation {
+    fn observations_of(&self, j: usize) -> &[usize] {
+        &self.point_obs[self.point_start[j]..self.point_start[j + 1]]
+    }
+
+    /// The candidate's cost right after the LM step and after the point iterations
+    /// (which move the candidate's points); the two are equal without point iterations.
+    fn evaluate_candidate(&self, candidate: &mut State<C>) -> (Evaluation, Evaluation) {
+        let priors = self.prior_cost(&candidate.poses);
+        let (mut stepped, mut refined) = if self.options.point_iterations == 0 {
+            let e = self.evaluate_points(candidate);
+            (e, e)
+        } else {
+            self.refine_points(candidate)
+        };
+        stepped.cost += priors;
+        refined.cost += priors;
+        (stepped, refined)
+    }
+
+    /// Observation cost of every point, summed over the point ranges in parallel.
+    fn evaluate_points(&self, state: &State<C>) -> Evaluation {
         let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+        let parts = run_each(self.ranges.clone(), |range| {
+            let mut eval = Evaluation::default();
+            for j in range {
+                eval += self.point_cost(state, &rotations, j, &state.points[j].coords);
+            }
+            eval
+        });
+        parts.into_iter().fold(Evaluation::default(), |mut a, b| {
+            a += b;
+            a
+        })
+    }
+
+    /// Cost of the observations of point `j` if it were at `x`.
+    fn point_cost(
+        &self,
+        state: &State<C>,
+        rotations: &[Matrix3<f64>],
+        j: usize,
+        x: &Vector3<f64>,
+    ) -> Evaluation {
         let mut eval = Evaluation::default();
-        for o in &self.problem.observations {
-            let p = rotations[o.pose] * state.points[o.point].coords
-                + state.poses[o.pose].translation.vector;
+        for &k in self.observations_of(j) {
+            let o = &self.problem.observations[k];
+            let p = rotations[o.pose] * x + state.poses[o.pose].translation.vector;
             match state.cameras[o.pose].project(&p) {
                 Some(px) => {
                     let e = px - o.pixel;
@@ -333,74 +478,204 @@ impl<'a, C: Projection> Solver<'a, C> {
                 None => eval.invalid += 1,
             }
         }
+        eval
+    }
+
+    /// Cost and 3x3 normal equations of point `j` at `x`, cameras held; `None` when an
+    /// observation cannot be imaged there.
+    fn point_normal(
+        &self,
+        state: &State<C>,
+        rotations: &[Matrix3<f64>],
+        j: usize,
+        x: &Vector3<f64>,
+    ) -> Option<PointNormal> {
+        let mut n = PointNormal {
+            cost: 0.0,
+            h: Matrix3::zeros(),
+            g: Vector3::zeros(),
+            squared_px: 0.0,
+        };
+        for &k in self.observations_of(j) {
+            let o = &self.problem.observations[k];
+            let rotation = &rotations[o.pose];
+            let translation = &state.poses[o.pose].translation.vector;
+            let p = rotation * x + translation;
+            let (px, dp, _) = state.cameras[o.pose].project_with_jacobians(&p)?;
+            let e = px - o.pixel;
+            let residual = e * o.inv_sigma;
+            let d_point = dp * rotation * o.inv_sigma;
+            let (rho, weight) = self.options.loss.evaluate(residual.norm_squared());
+            n.cost += 0.5 * rho;
+            n.squared_px += e.norm_squared();
+            let jt = d_point.transpose() * weight;
+            n.h += jt * d_point;
+            n.g += jt * residual;
+            if let Some(d) = &o.inverse_depth {
+                let ld = inverse_depth(rotation, translation, x, d);
+                let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
+                n.cost += 0.5 * rho;
+                let jt = ld.d_point.transpose() * weight;
+                n.h += jt * ld.d_point;
+                n.g += jt * ld.residual;
+            }
+        }
+        Some(n)
+    }
+
+    /// Embedded point iterations: each point's own damped Gauss-Newton with the cameras
+    /// held, on the point ranges in parallel. Returns the observation cost before and
+    /// after. A point with an observation it cannot be imaged in is left where it is.
+    fn refine_points(&self, state: &mut State<C>) -> (Evaluation, Evaluation) {
+        let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+        let mut points = std::mem::take(&mut state.points);
+        let pieces = split_at_ends(&mut points, self.ranges.iter().map(|r| r.end));
+        let jobs: Vec<_> = self.ranges.iter().cloned().zip(pieces).collect();
+        let state_ref = &*state;
+        let parts = run_each(jobs, |(range, piece)| {
+            let (mut before, mut after) = (Evaluation::default(), Evaluation::default());
+            for (j, point) in range.zip(piece.iter_mut()) {
+                let (b, a) = self.refine_point(state_ref, &rotations, j, point);
+                before += b;
+                after += a;
+            }
+            (before, after)
+        });
+        state.points = points;
+        parts.into_iter().fold(
+            (Evaluation::default(), Evaluation::default()),
+            |(mut b, mut a), (pb, pa)| {
+                b += pb;
+                a += pa;
+                (b, a)
+            },
+        )
+    }
+
+    fn refine_point(
+        &self,
+        state: &State<C>,
+        rotations: &[Matrix3<f64>],
+        j: usize,
+        point: &mut Point3<f64>,
+    ) -> (Evaluation, Evaluation) {
+        let mut x = point.coords;
+        let Some(mut current) = self.point_normal(state, rotations, j, &x) else {
+            let eval = self.point_cost(state, rotations, j, &x);
+            return (eval, eval);
+        };
+        let valid = self.observations_of(j).len();
+        let before = Evaluation {
+            cost: current.cost,
+            squared_px: current.squared_px,
+            valid,
+            invalid: 0,
+        };
+        let (mut cost, mut squared_px) = (current.cost, current.squared_px);
+        let mut mu = 1e-8;
+        let mut accepted = 0;
+        for _ in 0..2 * self.options.point_iterations {
+            let mut damped = current.h;
+            for i in 0..3 {
+                damped[(i, i)] += mu * current.h[(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+            }
+            let Some(cholesky) = damped.cholesky() else {
+                mu = (mu * 10.0).max(1e-6);
+                continue;
+            };
+            let dx = -cholesky.solve(&current.g);
+            // Gauss-Newton's predicted decrease; a converged point costs no trial.
+            if -0.5 * dx.dot(&current.g) <= POINT_FUNCTION_TOLERANCE * cost {
+                break;
+            }
+            let trial = x + dx;
+            let eval = self.point_cost(state, rotations, j, &trial);
+            if eval.invalid > 0 || eval.cost >= cost {
+                mu = (mu * 10.0).max(1e-6);
+                continue;
+            }
+            let gain = (cost - eval.cost) / cost.max(f64::MIN_POSITIVE);
+            (x, cost, squared_px) = (trial, eval.cost, eval.squared_px);
+            accepted += 1;
+            mu = (mu / 3.0).max(1e-12);
+            if accepted == self.options.point_iterations || gain <= POINT_FUNCTION_TOLERANCE {
+                break;
+            }
+            match self.point_normal(state, rotations, j, &x) {
+                Some(next) => current = next,
+                None => break,
+            }
+        }
+        *point = Point3::from(x);
+        let after = Evaluation {
+            cost,
+            squared_px,
+            valid,
+            invalid: 0,
+        };
+        (before, after)
+    }
+
+    fn prior_cost(&self, poses: &[Isometry3<f64>]) -> f64 {
+        let mut cost = 0.0;
         for prior in &self.problem.priors {
-            let r = prior_residual(
-                &state.poses[prior.a],
-                &state.poses[prior.b],
-                &prior.a_from_b,
-            );
-            eval.cost += 0.5 * r.dot(&(prior.information * r));
+            let r = prior_residual(&poses[prior.a], &poses[prior.b], &prior.a_from_b);
+            cost += 0.5 * r.dot(&(prior.information * r));
         }
         for prior in &self.problem.pose_priors {
-            let r = pose_prior_residual(&state.poses[prior.pose], &prior.world_from_camera);
-            eval.cost += 0.5 * r.dot(&(prior.information * r));
+            let r = pose_prior_residual(&poses[prior.pose], &prior.world_from_camera);
+            cost += 0.5 * r.dot(&(prior.information * r));
         }
-        eval
+        cost
     }
 
     fn linearize(&self) -> Linearization {
         let problem = self.problem;
         let state = &self.state;
         let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
-        let mut lin = Linearization {
+        let mut v = vec![Matrix3::zeros(); problem.points.len()];
+        let mut gp = vec![Vector3::zeros(); problem.points.len()];
+        let mut w = vec![CamPt::zeros(); problem.observations.len()];
+        let ends = || self.ranges.iter().map(|r| r.end);
+        let jobs: Vec<_> = self
+            .ranges
+            .iter()
+            .cloned()
+            .zip(split_at_ends(&mut v, ends()))
+            .zip(split_at_ends(&mut gp, ends()))
+            .zip(split_at_ends(
+                &mut w,
+                ends().map(|end| self.point_start[end]),
+            ))
+            .map(|(((range, v), gp), w)| (range, v, gp, w))
+            .collect();
+        let parts = run_each(jobs, |(range, v, gp, w)| {
+            self.linearize_points(&rotations, range, v, gp, w)
+        });
+        let mut parts = parts.into_iter();
+        let mut sums = parts.next().unwrap_or_else(|| CameraSums {
             eval: Evaluation::default(),
             u: vec![CamMat::zeros(); self.n_free],
             gc: vec![CamVec::zeros(); self.n_free],
-            v: vec![Matrix3::zeros(); problem.points.len()],
-            gp: vec![Vector3::zeros(); problem.points.len()],
-            w: vec![CamPt::zeros(); problem.observations.len()],
-            cross: Vec::with_capacity(problem.priors.len()),
-        };
-        for (k, o) in problem.observations.iter().enumerate() {
-            let x = state.points[o.point].coords;
-            let Some(lr) = reprojection(
-                &rotations[o.pose],
-                &state.poses[o.pose].translation.vector,
-                &state.cameras[o.pose],
-                &x,
-                &o.pixel,
-                o.inv_sigma,
-            ) else {
-                lin.eval.invalid += 1;
-                continue;
-            };
-            let s = lr.residual.norm_squared();
-            let (rho, weight) = self.options.loss.evaluate(s);
-            lin.eval.cost += 0.5 * rho;
-            lin.eval.squared_px += s / (o.inv_sigma * o.inv_sigma);
-            lin.eval.valid += 1;
-            self.accumulate(
-                o,
-                k,
-                &lr.d_camera,
-                &lr.d_point,
-                &lr.residual,
-                weight,
-                &mut lin,
-            );
-            if let Some(d) = &o.inverse_depth {
-                let ld = inverse_depth(
-                    &rotations[o.pose],
-                    &state.poses[o.pose].translation.vector,
-                    &x,
-                    d,
-                );
-                let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
-                lin.eval.cost += 0.5 * rho;
-                let residual = SVector::<f64, 1>::new(ld.residual);
-                self.accumulate(o, k, &ld.d_camera, &ld.d_point, &residual, weight, &mut lin);
+        });
+        for part in parts {
+            sums.eval += part.eval;
+            for (a, b) in sums.u.iter_mut().zip(&part.u) {
+                *a += b;
+            }
+            for (a, b) in sums.gc.iter_mut().zip(&part.gc) {
+                *a += b;
             }
         }
+        let mut lin = Linearization {
+            eval: sums.eval,
+            u: sums.u,
+            gc: sums.gc,
+            v,
+            gp,
+            w,
+            cross: Vec::with_capacity(problem.priors.len()),
+        };
         for prior in &problem.priors {
             self.linearize_prior(prior, &mut lin);
         }
@@ -410,28 +685,67 @@ impl<'a, C: Projection> Solver<'a, C> {
         lin
     }
 
-    /// Adds one whitened residual block of observation `k` (its pixel or its inverse
-    /// depth), with its robust-loss `weight`, to the normal equations.
-    #[allow(clippy::too_many_arguments)]
-    fn accumulate<const R: usize>(
+    /// Normal equations of the observations of the points in `range`: their point
+    /// blocks (`v`, `gp`, indexed from `range.start`), their camera-point blocks (`w`,
+    /// indexed from the range's first observation) and the camera sums they add to.
+    fn linearize_points(
         &self,
-        o: &Observation,
-        k: usize,
-        d_camera: &SMatrix<f64, R, CB>,
-        d_point: &SMatrix<f64, R, 3>,
-        residual: &SVector<f64, R>,
-        weight: f64,
-        lin: &mut Linearization,
-    ) {
-        let jp_w = d_point.transpose() * weight;
-        lin.v[o.point] += jp_w * d_point;
-        lin.gp[o.point] += jp_w * residual;
-        if let Some(s) = self.slot[o.pose] {
-            let jc_w = d_camera.transpose() * weight;
-            lin.u[s] += jc_w * d_camera;
-            lin.gc[s] += jc_w * residual;
-            lin.w[k] += jc_w * d_point;
+        rotations: &[Matrix3<f64>],
+        range: Range<usize>,
+        v: &mut [Matrix3<f64>],
+        gp: &mut [Vector3<f64>],
+        w: &mut [CamPt],
+    ) -> CameraSums {
+        let state = &self.state;
+        let mut sums = CameraSums {
+            eval: Evaluation::default(),
+            u: vec![CamMat::zeros(); self.n_free],
+            gc: vec![CamVec::zeros(); self.n_free],
+        };
+        let first = self.point_start[range.start];
+        for (j, (vj, gj)) in range.zip(v.iter_mut().zip(gp.iter_mut())) {
+            let x = state.points[j].coords;
+            for pos in self.point_start[j]..self.point_start[j + 1] {
+                let o = &self.problem.observations[self.point_obs[pos]];
+                let Some(lr) = reprojection(
+                    &rotations[o.pose],
+                    &state.poses[o.pose].translation.vector,
+                    &state.cameras[o.pose],
+                    &x,
+                    &o.pixel,
+                    o.inv_sigma,
+                ) else {
+                    sums.eval.invalid += 1;
+                    continue;
+                };
+                let s = lr.residual.norm_squared();
+                let (rho, weight) = self.options.loss.evaluate(s);
+                sums.eval.cost += 0.5 * rho;
+                sums.eval.squared_px += s / (o.inv_sigma * o.inv_sigma);
+                sums.eval.valid += 1;
+                let mut block = Block {
+                    v: &mut *vj,
+                    gp: &mut *gj,
+                    w: &mut w[pos - first],
+                    slot: self.slot[o.pose],
+                    sums: &mut sums,
+                };
+                block.add(&lr.d_camera, &lr.d_point, &lr.residual, weight);
+                if let Some(d) = &o.inverse_depth {
+                    let ld = inverse_depth(
+                        &rotations[o.pose],
+                        &state.poses[o.pose].translation.vector,
+                        &x,
+                        d,
+                    );
+                    let (rho, weight) = self.options.depth_loss.evaluate(ld.residual * ld.residual);
+                    block.sums.eval.cost += 0.5 * rho;
+                    let residual = SVector::<f64, 1>::new(ld.residual);
+                    block.add(&ld.d_camera, &ld.d_point, &residual, weight);
+                }
+            }
         }
+        sums
     }
 
     fn linearize_pose_prior(&self, prior: &PosePrior, lin: &mut Linearization) {
@@ -492,18 +806,10 @@ impl<'a, C: Projection> Solver<'a, C> {
             w: &lin.w,
             cross: &lin.cross,
         };
-        let (cameras, v_inv) = self.reduced.solve(&eq, damp)?;
-        let points = v_inv
-            .iter()
-            .enumerate()
-            .map(|(j, inv)| {
-                let mut b = -lin.gp[j];
-                for &(k, s) in self.reduced.point_entries(j) {
-                    b -= lin.w[k].transpose() * cameras[s];
-                }
-                inv * b
-            })
-            .collect();
+        let (cameras, v_inv) = self.reduced.solve(&eq, damp, &self.ranges)?;
+        let points = self
+            .reduced
+            .back_substitute(&eq, &cameras, &v_inv, &self.ranges);
         Some(self.finish_step(lin, lambda, cameras, points))
     }
 
@@ -555,6 +861,38 @@ impl<'a, C: Projection> Solver<'a, C> {
             p.coords += dp;
         }
         next
+    }
+}
+
+/// Where one observation's residual block accumulates: its point's blocks, its own
+/// camera-point block and (for a free pose) its camera's sums.
+struct Block<'b> {
+    v: &'b mut Matrix3<f64>,
+    gp: &'b mut Vector3<f64>,
+    w: &'b mut CamPt,
+    slot: Option<usize>,
+    sums: &'b mut CameraSums,
+}
+
+impl Block<'_> {
+    /// Adds one whitened residual block (a pixel or an inverse depth) with its
+    /// robust-loss `weight`.
+    fn add<const R: usize>(
+        &mut self,
+        d_camera: &SMatrix<f64, R, CB>,
+        d_point: &SMatrix<f64, R, 3>,
+        residual: &SVector<f64, R>,
+        weight: f64,
+    ) {
+        let jp_w = d_point.transpose() * weight;
+        *self.v += jp_w * d_point;
+        *self.gp += jp_w * residual;
+        if let Some(s) = self.slot {
+            let jc_w = d_camera.transpose() * weight;
+            self.sums.u[s] += jc_w * d_camera;
+            self.sums.gc[s] += jc_w * residual;
+            *self.w += jc_w * d_point;
+        }
     }
 }
 

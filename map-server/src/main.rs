@@ -46,14 +46,30 @@ enum Command {
     BundleAdjust {
         /// BAL file (`cameras points observations`, observations, cameras, points).
         file: PathBuf,
+        /// Levenberg-Marquardt iterations at most.
+        #[arg(long, default_value_t = bundle::SolverOptions::default().max_iterations)]
+        max_iterations: usize,
+        /// Threads for the Jacobians, the Schur complement and the point iterations.
+        #[arg(long, default_value_t = bundle::SolverOptions::default().threads)]
+        threads: usize,
     },
 }
 
 fn main() -> ExitCode {
     link::cli::init_logging();
     let args = Args::parse();
-    if let Some(Command::BundleAdjust { file }) = &args.command {
-        return bundle_adjust(file);
+    if let Some(Command::BundleAdjust {
+        file,
+        max_iterations,
+        threads,
+    }) = &args.command
+    {
+        let options = bundle::SolverOptions {
+            max_iterations: *max_iterations,
+            threads: *threads,
+            ..bundle::SolverOptions::default()
+        };
+        return bundle_adjust(file, &options);
     }
     let scenario = sim::Scenario::resolve(&args.scenario, args.seed);
     link::cli::exit_status(scenario, |scenario| serve(args, &scenario))
@@ -85,8 +101,8 @@ async fn serve(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
     Ok(true)
 }
 
-fn bundle_adjust(file: &std::path::Path) -> ExitCode {
-    match bundle::bal::adjust_file(file, &bundle::SolverOptions::default()) {
+fn bundle_adjust(file: &std::path::Path, options: &bundle::SolverOptions) -> ExitCode {
+    match bundle::bal::adjust_file(file, options) {
         Ok(summary) => match serde_json::to_string(&summary) {
             Ok(json) => {
                 println!("{json}");

@@ -377,11 +377,16 @@ fn localization(figures: &mut BTreeMap<String, f64>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The map-server's bundle adjuster on KITTI 00 (BAL): time to 0.33 px, one thread.
+/// The map-server's bundle adjuster on KITTI 00 (BAL): time to 0.33 px, one thread, on
+/// the file as given; then from a hard start (seed 2 of rotations up to 1°, centres and
+/// points up to 0.5 m, 18.7 px) against Ceres' `bundle_adjuster` on the identical file in
+/// this run, on 1 and 2 threads: time to Ceres' single-thread final cost (100 iterations)
+/// within 0.1 % and time to 0.33 px, each the faster of two runs, and ours over Ceres'.
 fn bundle_adjustment(figures: &mut BTreeMap<String, f64>) -> anyhow::Result<()> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/data/ba/kitti00_left_bal.txt");
-    let bal = bundle::bal::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut bal =
+        bundle::bal::read(&path).with_context(|| format!("reading {}", path.display()))?;
     let mut problem = bal.to_problem()?;
     let options = bundle::SolverOptions {
         stop_at_rms_px: Some(0.33),
@@ -391,6 +396,97 @@ fn bundle_adjustment(figures: &mut BTreeMap<String, f64>) -> anyhow::Result<()> 
     figures.insert("ba_kitti_initial_rms_px".into(), summary.initial_rms_px);
     figures.insert("ba_kitti_final_rms_px".into(), summary.final_rms_px);
     figures.insert("ba_kitti_seconds_to_0_33_px".into(), summary.seconds);
+
+    bal.perturb_bounded(&bundle::bal::BoundedPerturbation {
+        max_rotation_deg: 1.0,
+        max_translation_m: 0.5,
+        max_point_m: 0.5,
+        seed: 2,
+    });
+    let hard_path = std::env::temp_dir().join("tandem-bench-kitti00-seed2.bal");
+    bal.write(&hard_path)?;
+    let bal = bundle::bal::read(&hard_path)?;
+    let ours = |threads: usize, stop_at_cost: Option<f64>, stop_at_rms_px: Option<f64>| {
+        let options = bundle::SolverOptions {
+            function_tolerance: 1e-16,
+            gradient_tolerance: 1e-16,
+            stop_at_cost,
+            stop_at_rms_px,
+            threads,
+            ..Default::default()
+        };
+        bal.to_problem().map(|mut p| p.solve(&options))
+    };
+    figures.insert(
+        "ba_kitti_hard_initial_rms_px".into(),
+        bal.to_problem()?.rms_px(),
+    );
+    let ceres = match bundle::ceres::find_or_build() {
+        Ok(binary) => binary,
+        Err(e) => {
+            println!("ba: {e}; no Ceres figures");
+            return Ok(());
+        }
+    };
+    let reference = bundle::ceres::run(&ceres, &hard_path, 1, 100)?;
+    let target_cost = reference.final_cost * 1.001;
+    let pixel_cost = 0.5 * 0.33 * 0.33 * bal.observations.len() as f64;
+    figures.insert(
+        "ba_kitti_hard_ceres_final_cost".into(),
+        reference.final_cost,
+    );
+    for threads in [1, 2] {
+        let suffix = if threads == 1 { "" } else { "_2_threads" };
+        let mut runs = vec![bundle::ceres::run(&ceres, &hard_path, threads, 100)?];
+        if threads == 1 {
+            runs.push(reference.clone());
+        }
+        let ceres_to = |cost: f64| {
+            runs.iter()
+                .filter_map(|r| r.first_at_most(cost).map(|(_, s)| s))
+                .reduce(f64::min)
+        };
+        let ours_to = |cost: Option<f64>, px: Option<f64>| -> anyhow::Result<Option<f64>> {
+            let mut best: Option<f64> = None;
+            for _ in 0..2 {
+                let s = ours(threads, cost, px)?;
+                let reached = matches!(
+                    s.termination,
+                    bundle::Termination::TargetCost | bundle::Termination::TargetRms
+                );
+                if reached {
+                    best = Some(best.map_or(s.seconds, |b| b.min(s.seconds)));
+                }
+            }
+            Ok(best)
+        };
+        let pairs = [
+            (
+                "to_ceres_cost",
+                ours_to(Some(target_cost), None)?,
+                ceres_to(target_cost),
+            ),
+            (
+                "to_0_33_px",
+                ours_to(None, Some(0.33))?,
+                ceres_to(pixel_cost),
+            ),
+        ];
+        for (what, ours_s, ceres_s) in pairs {
+            if let Some(o) = ours_s {
+                figures.insert(format!("ba_kitti_hard_ours_s_{what}{suffix}"), o);
+            }
+            if let Some(c) = ceres_s {
+                figures.insert(format!("ba_kitti_hard_ceres_s_{what}{suffix}"), c);
+            }
+            if let (Some(o), Some(c)) = (ours_s, ceres_s) {
+                figures.insert(
+                    format!("ba_kitti_hard_ours_over_ceres_{what}{suffix}"),
+                    o / c,
+                );
+            }
+        }
+    }
     Ok(())
 }
 
