@@ -48,6 +48,35 @@ pub(crate) struct Normal<'a> {
     pub cross: &'a [Option<CamMat>],
 }
 
+/// `target -= y w^T` on the leading `d x d` block, only its lower triangle when `lower`
+/// (a diagonal block, of which the skyline keeps the lower half): the elimination's hot
+/// loop, written on the column-major storage so it vectorizes and skips the unused rows
+/// and columns of a camera model with fewer than [`CB`] parameters.
+#[inline]
+fn subtract_outer(target: &mut CamMat, y: &CamPt, w: &CamPt, d: usize, lower: bool) {
+    let (y0, rest) = y.as_slice().split_at(CB);
+    let (y1, y2) = rest.split_at(CB);
+    let w = w.as_slice();
+    for (c, column) in target
+        .as_mut_slice()
+        .chunks_exact_mut(CB)
+        .take(d)
+        .enumerate()
+    {
+        let (a, b, e) = (w[c], w[CB + c], w[2 * CB + c]);
+        let start = if lower { c } else { 0 };
+        let rows = start..d;
+        for (((t, p), q), r) in column[rows.clone()]
+            .iter_mut()
+            .zip(&y0[rows.clone()])
+            .zip(&y1[rows.clone()])
+            .zip(&y2[rows])
+        {
+            *t -= p * a + q * b + r * e;
+        }
+    }
+}
+
 impl Reduced {
     /// The pattern of `problem`'s reduced camera system. `point_start`/`point_obs` group
     /// the observations by point (see the solver); the camera-point blocks `W` are
@@ -234,11 +263,14 @@ impl Reduced {
                     rhs[sk * d + i] += add[i];
                 }
                 for (l, &(pl, sl)) in entries[..=k].iter().enumerate() {
-                    let mut b = y[k] * eq.w[pl].transpose();
+                    let block = &mut values[self.pairs[pair]];
                     if sl == sk && l != k {
-                        b += b.transpose();
+                        // The same camera twice: both orders land in one diagonal block.
+                        let b = y[k] * eq.w[pl].transpose();
+                        *block -= b + b.transpose();
+                    } else {
+                        subtract_outer(block, &y[k], &eq.w[pl], d, l == k);
                     }
-                    values[self.pairs[pair]] -= b;
                     pair += 1;
                 }
             }

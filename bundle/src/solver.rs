@@ -190,6 +190,7 @@ impl AddAssign for Evaluation {
 /// The normal equations at one state, kept while the damping changes.
 struct Linearization {
     eval: Evaluation,
+    /// Camera diagonal blocks, lower triangles only.
     u: Vec<CamMat>,
     gc: Vec<CamVec>,
     v: Vec<Matrix3<f64>>,
@@ -724,6 +725,7 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
                 sums.eval.squared_px += s / (o.inv_sigma * o.inv_sigma);
                 sums.eval.valid += 1;
                 let mut block = Block {
+                    dim: self.dim,
                     v: &mut *vj,
                     gp: &mut *gj,
                     w: &mut w[pos - first],
@@ -867,6 +869,7 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
 /// Where one observation's residual block accumulates: its point's blocks, its own
 /// camera-point block and (for a free pose) its camera's sums.
 struct Block<'b> {
+    dim: usize,
     v: &'b mut Matrix3<f64>,
     gp: &'b mut Vector3<f64>,
     w: &'b mut CamPt,
@@ -889,9 +892,38 @@ impl Block<'_> {
         *self.gp += jp_w * residual;
         if let Some(s) = self.slot {
             let jc_w = d_camera.transpose() * weight;
-            self.sums.u[s] += jc_w * d_camera;
+            add_lower_gram(&mut self.sums.u[s], d_camera, weight, self.dim);
             self.sums.gc[s] += jc_w * residual;
             *self.w += jc_w * d_point;
+        }
+    }
+}
+
+/// `target += weight J^T J` on the lower triangle of the leading `d x d` block: a camera's
+/// diagonal block, of which only the lower half is ever read (the skyline keeps the lower
+/// triangle, the damping the diagonal).
+#[inline]
+fn add_lower_gram<const R: usize>(
+    target: &mut CamMat,
+    j: &SMatrix<f64, R, CB>,
+    weight: f64,
+    d: usize,
+) {
+    let columns = j.as_slice();
+    for (c, column) in target
+        .as_mut_slice()
+        .chunks_exact_mut(CB)
+        .take(d)
+        .enumerate()
+    {
+        let jc = &columns[c * R..(c + 1) * R];
+        let rows = c..d;
+        for (t, jr) in column[rows]
+            .iter_mut()
+            .zip(columns[c * R..d * R].chunks_exact(R))
+        {
+            let dot: f64 = jc.iter().zip(jr).map(|(a, b)| a * b).sum();
+            *t += weight * dot;
         }
     }
 }
@@ -1174,6 +1206,118 @@ mod tests {
                 (fd - lr.d_point.column(i)).norm() < 1e-5 * (1.0 + fd.norm()),
                 "point col {i}"
             );
+        }
+    }
+
+    fn dubrovnik(seed: u64) -> Problem<BalCamera> {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/data/ba/dubrovnik-3-7-pre.txt"
+        );
+        let mut bal = crate::bal::read(std::path::Path::new(path)).expect("shared data present");
+        bal.perturb(&crate::bal::Perturbation {
+            rotation_sigma_deg: 0.5,
+            translation_sigma_m: 0.05,
+            point_sigma_m: 0.05,
+            seed,
+        });
+        bal.to_problem().expect("valid")
+    }
+
+    /// A solver whose point ranges are split `parts` ways even on a tiny problem, so the
+    /// threaded paths run.
+    fn split_solver<'a>(problem: &'a Problem<BalCamera>, parts: usize) -> Solver<'a, BalCamera> {
+        let options = SolverOptions {
+            threads: parts,
+            ..SolverOptions::default()
+        };
+        let mut solver = Solver::new(problem, &options);
+        solver.ranges = balanced_ranges(&solver.point_start, parts);
+        assert_eq!(solver.ranges.len(), parts.min(problem.num_points()));
+        solver
+    }
+
+    #[test]
+    fn schur_step_matches_a_dense_solve_of_the_damped_normal_equations() {
+        let problem = dubrovnik(3);
+        let (n_cam, n_pt) = (problem.num_poses(), problem.num_points());
+        let n = 9 * n_cam + 3 * n_pt;
+        // Brute force: the whole Jacobian, J^T J and J^T r, damped as Ceres' LM does.
+        let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut g = nalgebra::DVector::<f64>::zeros(n);
+        for o in &problem.observations {
+            let pose = &problem.poses[o.pose];
+            let lr = reprojection(
+                &rotation_matrix(&pose.camera_from_world),
+                &pose.camera_from_world.translation.vector,
+                &pose.camera,
+                &problem.points[o.point].coords,
+                &o.pixel,
+                o.inv_sigma,
+            )
+            .expect("projects");
+            let mut j = nalgebra::DMatrix::<f64>::zeros(2, n);
+            j.view_mut((0, 9 * o.pose), (2, 9)).copy_from(&lr.d_camera);
+            j.view_mut((0, 9 * n_cam + 3 * o.point), (2, 3))
+                .copy_from(&lr.d_point);
+            h += j.transpose() * &j;
+            g += j.transpose() * lr.residual;
+        }
+        let lambda = 1e-3;
+        let mut damped = h.clone();
+        for i in 0..n {
+            damped[(i, i)] += lambda * h[(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+        }
+        let dense = -damped.cholesky().expect("positive definite").solve(&g);
+        for parts in [1, 3] {
+            let mut solver = split_solver(&problem, parts);
+            let lin = solver.linearize();
+            let step = solver
+                .compute_step(&lin, lambda)
+                .expect("positive definite");
+            let mut ours = nalgebra::DVector::<f64>::zeros(n);
+            for (s, c) in step.cameras.iter().enumerate() {
+                ours.rows_mut(9 * s, 9).copy_from(c);
+            }
+            for (j, p) in step.points.iter().enumerate() {
+                ours.rows_mut(9 * n_cam + 3 * j, 3).copy_from(p);
+            }
+            let error = (&ours - &dense).norm() / dense.norm();
+            assert!(error < 1e-9, "{parts} ranges: relative error {error}");
+            // The damped model's decrease equals Ceres' -(J dx)^T (r + J dx / 2).
+            let undamped = -(g.dot(&dense) + 0.5 * dense.dot(&(&h * &dense)));
+            assert!((step.model_decrease - undamped).abs() < 1e-9 * undamped.abs());
+        }
+    }
+
+    #[test]
+    fn point_iterations_reach_each_point_optimum_and_never_raise_the_cost() {
+        let problem = dubrovnik(5);
+        for parts in [1, 3] {
+            let solver = split_solver(&problem, parts);
+            let mut state = solver.state.clone();
+            let (before, after) = solver.refine_points(&mut state);
+            let direct = solver.evaluate_points(&state);
+            assert!(after.cost <= before.cost, "{parts} ranges");
+            assert!((direct.cost - after.cost).abs() < 1e-9 * direct.cost);
+            assert!((direct.squared_px - after.squared_px).abs() < 1e-9 * direct.squared_px);
+            // Cameras held, every point at (near) zero gradient of its own problem.
+            let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+            for j in 0..problem.num_points() {
+                let x = state.points[j].coords;
+                let n = solver
+                    .point_normal(&state, &rotations, j, &x)
+                    .expect("projects");
+                let start = solver
+                    .point_normal(&solver.state, &rotations, j, &solver.state.points[j].coords)
+                    .expect("projects");
+                assert!(
+                    n.g.norm() < 1e-3 * start.g.norm().max(1e-9),
+                    "point {j}: gradient {} from {}",
+                    n.g.norm(),
+                    start.g.norm()
+                );
+            }
         }
     }
 
