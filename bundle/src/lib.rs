@@ -1,6 +1,11 @@
 //! Sparse bundle adjustment for Tandem's map-server: keyframe poses, landmarks,
 //! reprojection residuals with a robust loss and odometry priors between keyframes,
-//! solved by Levenberg-Marquardt with the Schur complement on the points.
+//! solved by Levenberg-Marquardt with the Schur complement on the points and embedded
+//! point iterations (each point re-solved after every step), on as many threads as
+//! [`SolverOptions::threads`] asks.
+//!
+//! [`bal`] reads and writes BAL files and makes seeded hard starts from them; [`ceres`]
+//! runs Ceres' own `bundle_adjuster` on the same files, the peer of the benchmarks.
 //!
 //! Pose convention: every pose is `camera_from_world` (a world point `X` is seen at
 //! `P = R X + t` in the camera frame), the convention of the BAL files, so a BAL camera is

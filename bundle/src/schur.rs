@@ -277,6 +277,51 @@ impl Reduced {
         }
     }
 
+    /// Camera steps for another gradient with the factorization of the last
+    /// [`Self::solve`] (same damping): `S dc = -g_c + W V^-1 g_p`.
+    pub fn solve_again(
+        &self,
+        gc: &[CamVec],
+        gp: &[Vector3<f64>],
+        w: &[CamPt],
+        v_inv: &[Matrix3<f64>],
+        ranges: &[Range<usize>],
+    ) -> Vec<CamVec> {
+        let d = self.dim;
+        let parts = run_each(ranges.to_vec(), |range| {
+            let mut rhs = vec![0.0; self.n_free * d];
+            for j in range {
+                let b = v_inv[j] * gp[j];
+                for &(pos, s) in self.point_entries(j) {
+                    let add = w[pos] * b;
+                    for i in 0..d {
+                        rhs[s * d + i] += add[i];
+                    }
+                }
+            }
+            rhs
+        });
+        let mut rhs = vec![0.0; self.n_free * d];
+        for part in parts {
+            for (a, b) in rhs.iter_mut().zip(part) {
+                *a += b;
+            }
+        }
+        for (s, g) in gc.iter().enumerate() {
+            for i in 0..d {
+                rhs[s * d + i] -= g[i];
+            }
+        }
+        self.sky.solve(&mut rhs);
+        (0..self.n_free)
+            .map(|s| {
+                let mut c = CamVec::zeros();
+                c.rows_mut(0, d).copy_from_slice(&rhs[s * d..(s + 1) * d]);
+                c
+            })
+            .collect()
+    }
+
     /// The point steps `V^-1 (-g_p - W^T dc)` for camera steps `cameras`, over `ranges`
     /// in parallel.
     pub fn back_substitute(

@@ -43,6 +43,10 @@ const MAX_LAMBDA: f64 = 1e16;
 const MIN_OBSERVATIONS_PER_THREAD: usize = 4096;
 /// A point iteration that lowers the point's cost by less than this fraction ends them.
 const POINT_FUNCTION_TOLERANCE: f64 = 1e-6;
+/// Finite-difference step (a fraction of the LM step) of the geodesic acceleration, and
+/// the largest `2 |a| / |v|` it is used at (Transtrum and Sethna's 0.1 and 0.75).
+const GEODESIC_PROBE: f64 = 0.1;
+const GEODESIC_MAX_RATIO: f64 = 0.75;
 
 /// Stopping rules, the robust loss and the work split; the LM defaults are Ceres'.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -69,6 +73,11 @@ pub struct SolverOptions {
     /// Gauss-Newton iterations of each point on its own after every step, cameras held
     /// (0: none, plain LM).
     pub point_iterations: usize,
+    /// Bend each step along the residuals' curvature (geodesic acceleration): one more
+    /// residual pass and back-substitution per iteration, far fewer iterations down the
+    /// long curved valleys a bundle adjustment ends in (KITTI's per-camera focal
+    /// lengths and far points).
+    pub geodesic_acceleration: bool,
     /// Threads for linearization, the Schur complement, evaluation and the point
     /// iterations (1: all on the calling thread). Results differ between thread counts
     /// only by the order of floating-point sums.
@@ -88,6 +97,7 @@ impl Default for SolverOptions {
             stop_at_rms_px: None,
             stop_at_cost: None,
             point_iterations: 5,
+            geodesic_acceleration: true,
             threads: 1,
         }
     }
@@ -337,7 +347,7 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
             let step = self
                 .compute_step(&lin, lambda)
                 .filter(|s| s.model_decrease > 0.0 && s.model_decrease.is_finite());
-            let Some(step) = step else {
+            let Some(mut step) = step else {
                 lambda *= nu;
                 nu *= 2.0;
                 if lambda > MAX_LAMBDA {
@@ -351,6 +361,8 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
             {
                 break Termination::ParameterTolerance;
             }
+            let accelerated =
+                self.options.geodesic_acceleration && self.accelerate(&lin, &mut step);
             let mut candidate = self.apply(&step);
             let (stepped, eval) = self.evaluate_candidate(&mut candidate);
             let actual = lin.eval.cost - eval.cost;
@@ -363,6 +375,7 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
                 iteration = summary.iterations,
                 cost = eval.cost,
                 step_cost = stepped.cost,
+                accelerated,
                 rho,
                 lambda,
                 "lm step"
@@ -812,7 +825,9 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
         let points = self
             .reduced
             .back_substitute(&eq, &cameras, &v_inv, &self.ranges);
-        Some(self.finish_step(lin, lambda, cameras, points))
+        let mut step = self.finish_step(lin, lambda, cameras, points);
+        step.v_inv = v_inv;
+        Some(step)
     }
 
     /// Step norm and the decrease the damped quadratic model predicts for it.
@@ -845,14 +860,19 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
             points,
             model_decrease: 0.5 * model,
             norm: norm2.sqrt(),
+            v_inv: Vec::new(),
         }
     }
 
     fn apply(&self, step: &Step) -> State<C> {
+        self.apply_scaled(step, 1.0)
+    }
+
+    fn apply_scaled(&self, step: &Step, h: f64) -> State<C> {
         let mut next = self.state.clone();
         for (pose, s) in self.slot.iter().enumerate() {
             if let Some(s) = s {
-                let c = &step.cameras[*s];
+                let c = &(step.cameras[*s] * h);
                 next.poses[pose] = retract(&next.poses[pose], &c.fixed_rows::<6>(0).into_owned());
                 if C::INTRINSICS > 0 {
                     next.cameras[pose].update_intrinsics(&c.fixed_rows::<3>(6).into_owned());
@@ -860,9 +880,191 @@ impl<'a, C: Projection + Send + Sync> Solver<'a, C> {
             }
         }
         for (p, dp) in next.points.iter_mut().zip(&step.points) {
-            p.coords += dp;
+            p.coords += dp * h;
         }
         next
+    }
+
+    /// The geodesic acceleration of `step` (Transtrum and Sethna, "Improvements to the
+    /// Levenberg-Marquardt algorithm for nonlinear least-squares minimization", 2012):
+    /// `a = -(J^T J + lambda D)^-1 J^T r_vv`, where `r_vv`, the second directional
+    /// derivative of the residuals along the step, is a finite difference over
+    /// [`GEODESIC_PROBE`] of it. Reuses the factorization of the step's system.
+    fn acceleration(&self, lin: &Linearization, step: &Step) -> (Vec<CamVec>, Vec<Vector3<f64>>) {
+        let (gc, gp) = self.acceleration_gradient(step, GEODESIC_PROBE);
+        let cameras = self
+            .reduced
+            .solve_again(&gc, &gp, &lin.w, &step.v_inv, &self.ranges);
+        let eq = Normal {
+            u: &lin.u,
+            gc: &gc,
+            v: &lin.v,
+            gp: &gp,
+            w: &lin.w,
+            cross: &lin.cross,
+        };
+        let points = self
+            .reduced
+            .back_substitute(&eq, &cameras, &step.v_inv, &self.ranges);
+        (cameras, points)
+    }
+
+    /// `J^T r_vv` with `r_vv = (2/h) ((r(x + h v) - r(x)) / h - J v)`, robust-loss
+    /// weighted as the normal equations are, over every residual.
+    fn acceleration_gradient(&self, step: &Step, h: f64) -> (Vec<CamVec>, Vec<Vector3<f64>>) {
+        let state = &self.state;
+        let probe = self.apply_scaled(step, h);
+        let rotations: Vec<Matrix3<f64>> = state.poses.iter().map(rotation_matrix).collect();
+        let probe_rotations: Vec<Matrix3<f64>> = probe.poses.iter().map(rotation_matrix).collect();
+        let second =
+            |at_probe: f64, here: f64, linear: f64| ((at_probe - here) / h - linear) * (2.0 / h);
+        let mut gp = vec![Vector3::zeros(); state.points.len()];
+        let pieces = split_at_ends(&mut gp, self.ranges.iter().map(|r| r.end));
+        let jobs: Vec<_> = self.ranges.iter().cloned().zip(pieces).collect();
+        let parts = run_each(jobs, |(range, gp)| {
+            let mut gc = vec![CamVec::zeros(); self.n_free];
+            for (j, gpj) in range.zip(gp.iter_mut()) {
+                let (x, x_probe) = (state.points[j].coords, probe.points[j].coords);
+                for &k in self.observations_of(j) {
+                    let o = &self.problem.observations[k];
+                    let translation = &state.poses[o.pose].translation.vector;
+                    let Some(lr) = reprojection(
+                        &rotations[o.pose],
+                        translation,
+                        &state.cameras[o.pose],
+                        &x,
+                        &o.pixel,
+                        o.inv_sigma,
+                    ) else {
+                        continue;
+                    };
+                    let p_probe =
+                        probe_rotations[o.pose] * x_probe + probe.poses[o.pose].translation.vector;
+                    let Some(px_probe) = probe.cameras[o.pose].project(&p_probe) else {
+                        continue;
+                    };
+                    let slot = self.slot[o.pose];
+                    let camera_step = slot.map(|s| &step.cameras[s]);
+                    let linear = |d_camera: &SMatrix<f64, 2, CB>, d_point: &SMatrix<f64, 2, 3>| {
+                        let mut v = d_point * step.points[j];
+                        if let Some(c) = camera_step {
+                            v += d_camera * c;
+                        }
+                        v
+                    };
+                    let jv = linear(&lr.d_camera, &lr.d_point);
+                    let r_probe = (px_probe - o.pixel) * o.inv_sigma;
+                    let rvv = Vector2::new(
+                        second(r_probe.x, lr.residual.x, jv.x),
+                        second(r_probe.y, lr.residual.y, jv.y),
+                    );
+                    let (_, weight) = self.options.loss.evaluate(lr.residual.norm_squared());
+                    *gpj += lr.d_point.transpose() * rvv * weight;
+                    if let Some(s) = slot {
+                        gc[s] += lr.d_camera.transpose() * rvv * weight;
+                    }
+                    if let Some(d) = &o.inverse_depth {
+                        let ld = inverse_depth(&rotations[o.pose], translation, &x, d);
+                        let mut jv = (ld.d_point * step.points[j])[0];
+                        if let Some(c) = camera_step {
+                            jv += (ld.d_camera * c)[0];
+                        }
+                        let rvv = second(d.whitened(p_probe.z), ld.residual, jv);
+                        let (_, weight) =
+                            self.options.depth_loss.evaluate(ld.residual * ld.residual);
+                        *gpj += ld.d_point.transpose() * (rvv * weight);
+                        if let Some(s) = slot {
+                            gc[s] += ld.d_camera.transpose() * (rvv * weight);
+                        }
+                    }
+                }
+            }
+            gc
+        });
+        let mut gc = vec![CamVec::zeros(); self.n_free];
+        for part in parts {
+            for (a, b) in gc.iter_mut().zip(part) {
+                *a += b;
+            }
+        }
+        let pose_step = |pose: usize| {
+            self.slot[pose].map_or(Vector6::zeros(), |s| {
+                step.cameras[s].fixed_rows::<6>(0).into_owned()
+            })
+        };
+        let mut add = |pose: usize, j: &Matrix6<f64>, info_rvv: &Vector6<f64>| {
+            if let Some(s) = self.slot[pose] {
+                gc[s]
+                    .fixed_rows_mut::<6>(0)
+                    .add_assign(&(j.transpose() * info_rvv));
+            }
+        };
+        for prior in &self.problem.priors {
+            let (a, b) = (&state.poses[prior.a], &state.poses[prior.b]);
+            let (r, ja, jb) = prior_jacobians(a, b, &prior.a_from_b);
+            let r_probe = prior_residual(
+                &probe.poses[prior.a],
+                &probe.poses[prior.b],
+                &prior.a_from_b,
+            );
+            let jv = ja * pose_step(prior.a) + jb * pose_step(prior.b);
+            let rvv = Vector6::from_fn(|i, _| second(r_probe[i], r[i], jv[i]));
+            let info_rvv = prior.information * rvv;
+            add(prior.a, &ja, &info_rvv);
+            add(prior.b, &jb, &info_rvv);
+        }
+        for prior in &self.problem.pose_priors {
+            let (r, j) = pose_prior_jacobian(&state.poses[prior.pose], &prior.world_from_camera);
+            let r_probe = pose_prior_residual(&probe.poses[prior.pose], &prior.world_from_camera);
+            let jv = j * pose_step(prior.pose);
+            let rvv = Vector6::from_fn(|i, _| second(r_probe[i], r[i], jv[i]));
+            add(prior.pose, &j, &(prior.information * rvv));
+        }
+        (gc, gp)
+    }
+
+    /// Adds half the geodesic acceleration to `step` when it is small next to the step
+    /// (`2 |a| <= alpha |v|` in the damping metric, Transtrum's test that the
+    /// second-order correction is trustworthy); `true` when it did.
+    ///
+    /// The step keeps the velocity's model decrease for the gain ratio: the quadratic
+    /// model knows nothing of the curvature the acceleration follows, and along the
+    /// accelerated step it would predict less (at times a rise) where the cost falls
+    /// more, which would shrink the trust region exactly when the step did well.
+    fn accelerate(&self, lin: &Linearization, step: &mut Step) -> bool {
+        let (cameras, points) = self.acceleration(lin, step);
+        let d = self.dim;
+        let (mut a2, mut v2) = (0.0, 0.0);
+        for (s, (a, v)) in cameras.iter().zip(&step.cameras).enumerate() {
+            for i in 0..d {
+                let dg = lin.u[s][(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+                a2 += dg * a[i] * a[i];
+                v2 += dg * v[i] * v[i];
+            }
+        }
+        for (j, (a, v)) in points.iter().zip(&step.points).enumerate() {
+            for i in 0..3 {
+                let dg = lin.v[j][(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
+                a2 += dg * a[i] * a[i];
+                v2 += dg * v[i] * v[i];
+            }
+        }
+        // False on a NaN too.
+        let trusted = 2.0 * a2.sqrt() <= GEODESIC_MAX_RATIO * v2.sqrt();
+        if !trusted {
+            return false;
+        }
+        let mut norm2 = 0.0;
+        for (v, a) in step.cameras.iter_mut().zip(&cameras) {
+            *v += a * 0.5;
+            norm2 += v.rows(0, d).norm_squared();
+        }
+        for (v, a) in step.points.iter_mut().zip(&points) {
+            *v += a * 0.5;
+            norm2 += v.norm_squared();
+        }
+        step.norm = norm2.sqrt();
+        true
     }
 }
 
@@ -933,6 +1135,7 @@ struct Step {
     points: Vec<Vector3<f64>>,
     model_decrease: f64,
     norm: f64,
+    v_inv: Vec<Matrix3<f64>>,
 }
 
 /// Whitened reprojection residual with its Jacobians in the camera block
@@ -1237,56 +1440,95 @@ mod tests {
         solver
     }
 
-    #[test]
-    fn schur_step_matches_a_dense_solve_of_the_damped_normal_equations() {
-        let problem = dubrovnik(3);
+    /// The whole Jacobian (camera blocks of 9, then points) and residual vector at
+    /// `state`, by brute force.
+    fn dense_jacobian(
+        problem: &Problem<BalCamera>,
+        state: &State<BalCamera>,
+    ) -> (nalgebra::DMatrix<f64>, nalgebra::DVector<f64>) {
         let (n_cam, n_pt) = (problem.num_poses(), problem.num_points());
-        let n = 9 * n_cam + 3 * n_pt;
-        // Brute force: the whole Jacobian, J^T J and J^T r, damped as Ceres' LM does.
-        let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
-        let mut g = nalgebra::DVector::<f64>::zeros(n);
-        for o in &problem.observations {
-            let pose = &problem.poses[o.pose];
+        let m = 2 * problem.num_observations();
+        let mut j = nalgebra::DMatrix::<f64>::zeros(m, 9 * n_cam + 3 * n_pt);
+        let mut r = nalgebra::DVector::<f64>::zeros(m);
+        for (k, o) in problem.observations.iter().enumerate() {
+            let pose = &state.poses[o.pose];
             let lr = reprojection(
-                &rotation_matrix(&pose.camera_from_world),
-                &pose.camera_from_world.translation.vector,
-                &pose.camera,
-                &problem.points[o.point].coords,
+                &rotation_matrix(pose),
+                &pose.translation.vector,
+                &state.cameras[o.pose],
+                &state.points[o.point].coords,
                 &o.pixel,
                 o.inv_sigma,
             )
             .expect("projects");
-            let mut j = nalgebra::DMatrix::<f64>::zeros(2, n);
-            j.view_mut((0, 9 * o.pose), (2, 9)).copy_from(&lr.d_camera);
-            j.view_mut((0, 9 * n_cam + 3 * o.point), (2, 3))
+            j.view_mut((2 * k, 9 * o.pose), (2, 9))
+                .copy_from(&lr.d_camera);
+            j.view_mut((2 * k, 9 * n_cam + 3 * o.point), (2, 3))
                 .copy_from(&lr.d_point);
-            h += j.transpose() * &j;
-            g += j.transpose() * lr.residual;
+            r.rows_mut(2 * k, 2).copy_from(&lr.residual);
         }
+        (j, r)
+    }
+
+    fn stacked(cameras: &[CamVec], points: &[Vector3<f64>]) -> nalgebra::DVector<f64> {
+        let n_cam = cameras.len();
+        let mut x = nalgebra::DVector::<f64>::zeros(9 * n_cam + 3 * points.len());
+        for (s, c) in cameras.iter().enumerate() {
+            x.rows_mut(9 * s, 9).copy_from(c);
+        }
+        for (j, p) in points.iter().enumerate() {
+            x.rows_mut(9 * n_cam + 3 * j, 3).copy_from(p);
+        }
+        x
+    }
+
+    #[test]
+    fn schur_step_and_acceleration_match_dense_solves_of_the_damped_normal_equations() {
+        let problem = dubrovnik(3);
+        let start = split_solver(&problem, 1).state;
+        let (j, r) = dense_jacobian(&problem, &start);
+        let h = j.transpose() * &j;
+        let g = j.transpose() * &r;
         let lambda = 1e-3;
         let mut damped = h.clone();
-        for i in 0..n {
+        for i in 0..h.nrows() {
             damped[(i, i)] += lambda * h[(i, i)].clamp(MIN_DIAGONAL, MAX_DIAGONAL);
         }
-        let dense = -damped.cholesky().expect("positive definite").solve(&g);
+        let damped = damped.cholesky().expect("positive definite");
+        let dense = -damped.solve(&g);
         for parts in [1, 3] {
             let mut solver = split_solver(&problem, parts);
             let lin = solver.linearize();
             let step = solver
                 .compute_step(&lin, lambda)
                 .expect("positive definite");
-            let mut ours = nalgebra::DVector::<f64>::zeros(n);
-            for (s, c) in step.cameras.iter().enumerate() {
-                ours.rows_mut(9 * s, 9).copy_from(c);
-            }
-            for (j, p) in step.points.iter().enumerate() {
-                ours.rows_mut(9 * n_cam + 3 * j, 3).copy_from(p);
-            }
+            let ours = stacked(&step.cameras, &step.points);
             let error = (&ours - &dense).norm() / dense.norm();
             assert!(error < 1e-9, "{parts} ranges: relative error {error}");
             // The damped model's decrease equals Ceres' -(J dx)^T (r + J dx / 2).
             let undamped = -(g.dot(&dense) + 0.5 * dense.dot(&(&h * &dense)));
             assert!((step.model_decrease - undamped).abs() < 1e-9 * undamped.abs());
+
+            // Acceleration: r_vv by the same finite difference, then a dense solve.
+            let probe = solver.apply_scaled(&step, GEODESIC_PROBE);
+            let (_, r_probe) = dense_jacobian(&problem, &probe);
+            let r_vv = ((&r_probe - &r) / GEODESIC_PROBE - &j * &ours) * (2.0 / GEODESIC_PROBE);
+            let accel = -damped.solve(&(j.transpose() * &r_vv));
+            let (cameras, points) = solver.acceleration(&lin, &step);
+            let ours_accel = stacked(&cameras, &points);
+            let error = (&ours_accel - &accel).norm() / accel.norm();
+            assert!(
+                error < 1e-6,
+                "{parts} ranges: acceleration relative error {error}"
+            );
+            // The finite difference is the residuals' second derivative along the step
+            // (a central difference with a hundredth of the probe agrees to first order).
+            let eps = 1e-3;
+            let (_, r_plus) = dense_jacobian(&problem, &solver.apply_scaled(&step, eps));
+            let (_, r_minus) = dense_jacobian(&problem, &solver.apply_scaled(&step, -eps));
+            let central = (&r_plus - &r * 2.0 + &r_minus) / (eps * eps);
+            let cosine = central.dot(&r_vv) / (central.norm() * r_vv.norm());
+            assert!(cosine > 0.99, "{parts} ranges: cosine {cosine}");
         }
     }
 
