@@ -27,7 +27,7 @@ const COST_TOLERANCE: f64 = 1e-3;
 /// KITTI 00: rotations up to 1°, camera centres and points up to 0.5 m.
 const KITTI_BOUNDS: (f64, f64, f64) = (1.0, 0.5, 0.5);
 /// Balbianello's reconstruction is about 2 units deep: 0.1 units moves a point by as
-/// many pixels as 0.5 m does at KITTI's depths (initial RMS 17 to 24 px).
+/// many pixels as 0.5 m does at KITTI's depths (seeds 1-3 start at 17 to 21 px).
 const BALBIANELLO_BOUNDS: (f64, f64, f64) = (1.0, 0.1, 0.1);
 
 struct Case {

@@ -1,5 +1,5 @@
-//! Levenberg-Marquardt with the Schur complement on the points and embedded point
-//! iterations.
+//! Levenberg-Marquardt with the Schur complement on the points, embedded point
+//! iterations and geodesic acceleration.
 //!
 //! Each iteration linearizes every residual once (analytic Jacobians, IRLS weights for
 //! the robust loss), eliminates the 3x3 point blocks, factorizes the reduced camera
@@ -17,6 +17,13 @@
 //! iteration behave like variable projection, which converges from much farther away,
 //! for about one more residual pass per iteration. The gain ratio then credits the step
 //! with the model decrease plus what the point iterations gained, as Ceres does.
+//!
+//! Down the long curved valleys a bundle adjustment ends in (per-camera focal lengths
+//! against point depths, far points) Gauss-Newton steps follow the tangent and the gain
+//! ratio stays near 0.6 for tens of iterations. Each step is therefore bent along the
+//! residuals' curvature (geodesic acceleration, Transtrum and Sethna 2012): one more
+//! residual pass and a solve on the step's own factorization, which halves the
+//! iterations to a given cost from KITTI's hard starts.
 //!
 //! Linearization, the Schur complement, evaluation and the point iterations run over
 //! contiguous point ranges on [`SolverOptions::threads`] threads; the factorization of

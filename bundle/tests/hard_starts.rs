@@ -1,5 +1,5 @@
 //! Hard starts on real problems: KITTI 00 and Balbianello perturbed by our seeded bounded
-//! perturbation (initial RMS 17 to 24 px), each solved to the final cost Ceres reaches
+//! perturbation (initial RMS 17 to 21 px), each solved to the final cost Ceres reaches
 //! from the identical file, within 0.1 %, inside Ceres' own budget of 100 iterations.
 //!
 //! The reference costs were recorded from real Ceres 2.1 runs (Debian `libceres-dev`,
