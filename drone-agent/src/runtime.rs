@@ -52,9 +52,13 @@ pub struct DroneSummary {
     pub keyframes: u64,
     /// Keyframes or markers the full stream refused: data lost.
     pub handover_failures: u64,
-    /// The longest a frame was taken after it was due, wall seconds: the flight loop
-    /// never waits on the network, so this stays at the loop's own jitter on any link.
+    /// The longest a frame was taken after it was due, wall seconds (the loop's own
+    /// jitter and the machine's load; the network never holds it).
     pub max_frame_lag_s: f64,
+    /// The longest the flight loop spent handing one frame to its streams, wall seconds:
+    /// what a link could ever hold it up by. It never waits on the network, so this stays
+    /// far below a frame period on any link.
+    pub max_network_wait_s: f64,
     /// True and odometry keyframe positions: scoring data for the harness, never sent.
     pub keyframe_truth: Vec<KeyframeTruth>,
 }
@@ -149,10 +153,14 @@ pub async fn run(
         let now = clock.now_secs();
         while let Some(frame) = drone.next_frame(now) {
             flight.note_lag(clock.now_secs() - frame.depth.stamp_secs, &clock);
+            let handing = std::time::Instant::now();
             if let Some(keyframe) = frame.keyframe {
                 flight.hand_over(&keyframes, keyframe, "keyframe");
             }
             flight.offer_depth(&depth, frame.depth);
+            flight.max_network_wait_s = flight
+                .max_network_wait_s
+                .max(handing.elapsed().as_secs_f64());
         }
         if now >= progress_at {
             progress_at = now + 10.0;
@@ -209,6 +217,7 @@ pub async fn run(
         flight_duration_s: drone.flight_duration_s(),
         keyframes: drone.keyframes_taken(),
         max_frame_lag_s: flight.max_lag_s,
+        max_network_wait_s: flight.max_network_wait_s,
         keyframe_truth: drone.keyframe_truth().to_vec(),
     })
 }
@@ -221,6 +230,7 @@ struct Flight {
     /// Depth frames offered so far (the thinning counts by them).
     offered: u64,
     max_lag_s: f64,
+    max_network_wait_s: f64,
     thinning_level: usize,
 }
 

@@ -323,14 +323,27 @@ where
             .then(|| Ellipse::new(tree.states[0], tree.goal, best.0 / per_m))
     }
 
-    /// The RRT* connection radius for `n` nodes.
-    fn radius(&self, n: usize) -> f64 {
-        let n = n as f64;
-        (self.gamma * (n.ln() / n).sqrt()).min(self.config.max_near_radius_m)
+    /// The RRT* connection radius for `n` nodes in a sampled set of `area_m2`.
+    fn radius(&self, n: usize, area_m2: Option<f64>) -> f64 {
+        let n = n.max(2) as f64;
+        // γ scales with the square root of the sampled set's measure, as OMPL's informed
+        // RRT* scales it with the pruned measure: on the box's γ, a walker half a metre
+        // from its goal had every one of 4000 nodes of its small ellipse within the capped
+        // radius of every other, and rounds took 3.5 s instead of 0.1 s.
+        let gamma = area_m2.map_or(self.gamma, |area| {
+            self.gamma
+                .min(2.0 * 1.5f64.sqrt() * (area / std::f64::consts::PI).sqrt())
+        });
+        (gamma * (n.ln() / n).sqrt()).min(self.config.max_near_radius_m)
     }
 
     fn iterate(&self, tree: &mut Tree, rng: &mut ChaCha8Rng, scratch: &mut Scratch) {
         let informed = self.informed_set(tree);
+        // Nodes sampled from the informed set: those added since the first solution.
+        scratch.informed = informed.as_ref().map(|ellipse| {
+            let since = *scratch.nodes_at_solution.get_or_insert(tree.states.len());
+            (ellipse.area(), tree.states.len() - since)
+        });
         let connect = self.config.connect_until_solution && tree.goal_node.is_none();
         // While exploring greedily, samples are plain uniform (RRT's Voronoi bias): an
         // extension toward a blocked sample still grows the tree up to the obstacle, so
@@ -381,7 +394,10 @@ where
         if distance < SAME_STATE_M || !self.validity.is_valid(new) {
             return None;
         }
-        let radius = self.radius(tree.states.len());
+        let radius = match scratch.informed {
+            Some((area_m2, sampled)) => self.radius(sampled, Some(area_m2)),
+            None => self.radius(tree.states.len(), None),
+        };
         scratch.near.clear();
         tree.index.near(
             new,
@@ -593,6 +609,10 @@ struct Scratch {
     candidates: Vec<(f64, u32)>,
     /// The edge from each `near` node to the new state, as far as it was evaluated.
     edges: Vec<Edge>,
+    /// The informed set's area and the nodes sampled from it, once there is a solution.
+    informed: Option<(f64, usize)>,
+    /// The tree's size when the informed sampling began.
+    nodes_at_solution: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy)]

@@ -114,6 +114,9 @@ pub struct StreamAccount {
     pub exactly_once: bool,
     /// Still in the robot's outbox at the end.
     pub left_in_outbox: u64,
+    /// Every seq the robot gave is in the database or still in its outbox, and the
+    /// database holds nothing else: what a mission cut short must still show.
+    pub nothing_lost: bool,
 }
 
 /// One row's figures.
@@ -136,9 +139,13 @@ pub struct RowResult {
     pub drone_bytes: u64,
     pub drone_resends: u64,
     pub drone_frames: u64,
+    /// The frames a whole flight has at the camera's 5 Hz.
+    pub drone_frames_of_flight: u64,
     pub drone_frames_thinned: u64,
     pub drone_max_frame_lag_s: f64,
     pub walker_max_loop_lag_s: f64,
+    /// The longest either robot's loop spent handing data to the network, wall seconds.
+    pub max_network_wait_s: f64,
     pub packets_dropped: u64,
     pub session_reopens: usize,
     pub notes: String,
@@ -150,6 +157,11 @@ impl RowResult {
         self.streams
             .iter()
             .all(|s| s.exactly_once && s.left_in_outbox == 0)
+    }
+
+    /// Every stream's seqs in the database or still in the robot's outbox, none doubled.
+    pub fn nothing_lost(&self) -> bool {
+        self.streams.iter().all(|s| s.nothing_lost)
     }
 
     /// The row's verdict: what every row must show (module docs).
@@ -335,7 +347,8 @@ pub fn run_row(row: Row, config: &MatrixConfig) -> anyhow::Result<RowResult> {
             let mut restarted = Instant::now();
             for _ in 0..3 {
                 std::thread::sleep(Duration::from_secs(6));
-                restarted = team.crash_and_restart(&mission, Role::Server, Duration::from_secs(2))?;
+                restarted =
+                    team.crash_and_restart(&mission, Role::Server, Duration::from_secs(2))?;
             }
             Some(restarted)
         }
@@ -350,7 +363,8 @@ pub fn run_row(row: Row, config: &MatrixConfig) -> anyhow::Result<RowResult> {
             std::thread::sleep(Duration::from_secs(5));
             let restarted =
                 team.crash_and_restart(&mission, Role::Walker, Duration::from_secs(3))?;
-            notes.push_str("the restarted walker starts its walk again from the scenario's start; ");
+            notes
+                .push_str("the restarted walker starts its walk again from the scenario's start; ");
             Some(restarted)
         }
     };
@@ -400,6 +414,11 @@ fn finish(
         .ok()
         .and_then(|bytes| serde_json::from_slice(&bytes).ok())
         .unwrap_or_default();
+    if row == Row::Drone256kbit {
+        // Its link cannot carry a flight's depth in any test's time: once the walker is
+        // done the drone is stopped, keeping what is unacknowledged in its outbox.
+        team.drone.interrupt()?;
+    }
     let drone = team.drone.wait_timeout(DRONE_TIMEOUT).ok();
     let drone_summary: Option<drone_agent::DroneSummary> = team.drone.summary().ok();
     team.server.interrupt()?;
@@ -410,7 +429,11 @@ fn finish(
             .filter(|p| p.name() != "server")
             .filter_map(|p| {
                 p.first_log_after(
-                    &["stream caught up", "caught up on missed batches", "map snapshot fetched"],
+                    &[
+                        "stream caught up",
+                        "caught up on missed batches",
+                        "map snapshot fetched",
+                    ],
                     healed,
                 )
             })
@@ -440,9 +463,14 @@ fn finish(
         drone_bytes: d.depth.bytes + d.keyframes_stream.bytes,
         drone_resends: d.depth.resends + d.keyframes_stream.resends,
         drone_frames: d.frames,
+        drone_frames_of_flight: (d.flight_duration_s
+            / drone_agent::DroneConfig::default().frame_period_s)
+            .floor() as u64
+            + 1,
         drone_frames_thinned: d.frames_thinned,
         drone_max_frame_lag_s: d.max_frame_lag_s,
         walker_max_loop_lag_s: report.walker.max_loop_lag_s,
+        max_network_wait_s: d.max_network_wait_s.max(report.walker.max_network_wait_s),
         packets_dropped,
         session_reopens,
         notes,
@@ -478,19 +506,33 @@ fn stream_account(
     let sequence = outbox.sequence(stream, Seq(0))?;
     let given: Vec<Seq> = (sequence.first.0..sequence.next.0).map(Seq).collect();
     let accepted = store.accepted_seqs(stream, robot)?;
+    let waiting: std::collections::BTreeSet<Seq> = outbox
+        .unacked(stream)?
+        .iter()
+        .map(|message| message.seq)
+        .collect();
+    let accepted_set: std::collections::BTreeSet<Seq> = accepted.iter().copied().collect();
+    let nothing_lost = accepted_set.len() == accepted.len()
+        && accepted_set
+            .iter()
+            .all(|seq| given.binary_search(seq).is_ok())
+        && given
+            .iter()
+            .all(|seq| accepted_set.contains(seq) || waiting.contains(seq));
     Ok(StreamAccount {
         stream: format!("{robot}/{stream}"),
         sent: given.len() as u64,
         in_database: accepted.len() as u64,
         exactly_once: accepted == given,
-        left_in_outbox: outbox.unacked(stream)?.len() as u64,
+        left_in_outbox: waiting.len() as u64,
+        nothing_lost,
     })
 }
 
 /// The matrix as a table for a terminal.
 pub fn table(results: &[RowResult]) -> String {
     let mut out = String::from(
-        "| row | verdict | outcome | sim s | wall s | inputs sent / in db (exactly once) | given up | heal → caught up s | drone MB (resends) | thinned | max lag drone/walker s | reopens |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| row | verdict | outcome | sim s | wall s | inputs sent / in db (exactly once) | given up | heal → caught up s | drone MB (resends) | thinned | max lag drone/walker s | max network wait ms | reopens |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         let inputs: Vec<String> = r
@@ -512,7 +554,7 @@ pub fn table(results: &[RowResult]) -> String {
             })
             .collect();
         out.push_str(&format!(
-            "| {} | {} | {} | {:.1} | {:.0} | {} | {} | {} | {:.1} ({}) | {} | {:.2}/{:.2} | {} |\n",
+            "| {} | {} | {} | {:.1} | {:.0} | {} | {} | {} | {:.1} ({}) | {} | {:.2}/{:.2} | {:.1} | {} |\n",
             r.row,
             if r.passed() { "pass" } else { "FAIL" },
             r.outcome,
@@ -527,6 +569,7 @@ pub fn table(results: &[RowResult]) -> String {
             r.drone_frames_thinned,
             r.drone_max_frame_lag_s,
             r.walker_max_loop_lag_s,
+            r.max_network_wait_s * 1e3,
             r.session_reopens,
         ));
     }
@@ -538,7 +581,13 @@ pub fn table(results: &[RowResult]) -> String {
 pub fn bin_dir_of(exe: &Path) -> anyhow::Result<PathBuf> {
     let dir = exe
         .parent()
-        .map(|p| if p.ends_with("deps") { p.parent().unwrap_or(p) } else { p })
+        .map(|p| {
+            if p.ends_with("deps") {
+                p.parent().unwrap_or(p)
+            } else {
+                p
+            }
+        })
         .context("executable directory")?
         .to_path_buf();
     for program in ["map-server", "drone-agent", "walker-agent", "fault-proxy"] {

@@ -77,7 +77,8 @@ async fn pump(
         };
         let jitter_s = latency.jitter.as_secs_f64();
         let delay_s = latency.delay.as_secs_f64() + rng.random_range(-jitter_s..=jitter_s);
-        let release = (Instant::now() + Duration::from_secs_f64(delay_s.max(0.0))).max(last_release);
+        let release =
+            (Instant::now() + Duration::from_secs_f64(delay_s.max(0.0))).max(last_release);
         last_release = release;
         if tx.send((release, buffer[..n].to_vec())).is_err() {
             break;

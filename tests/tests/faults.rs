@@ -28,6 +28,27 @@ fn run(row: Row) -> RowResult {
     result
 }
 
+/// Neither robot's loop ever waited on the network: handing data to the link took far
+/// less than a control period (the loops lag only by their own work and the machine's
+/// load, which the figures report).
+fn assert_loops_never_waited(result: &RowResult) {
+    assert!(
+        result.max_network_wait_s < 0.05,
+        "{}: a loop spent {:.3} s in a network hand-off",
+        result.row,
+        result.max_network_wait_s
+    );
+    // Every frame of the flight was taken (and sent or thinned), none skipped behind
+    // the link.
+    assert!(
+        result.drone_frames + 1 >= result.drone_frames_of_flight,
+        "{}: the drone took {} of its flight's {} frames",
+        result.row,
+        result.drone_frames,
+        result.drone_frames_of_flight
+    );
+}
+
 /// A fault that ends (heal, restart) is followed by a catch-up the robots report.
 fn assert_caught_up(result: &RowResult) {
     assert!(
@@ -53,22 +74,21 @@ fn walker_link_at_50_percent_loss_for_30_s_mid_walk() {
 fn drone_partitioned_for_60_s_during_its_flight() {
     let result = run(Row::DronePartition60s);
     assert_caught_up(&result);
-    // The flight never waited on the link.
-    assert!(result.drone_max_frame_lag_s < 1.0, "{}", result.drone_max_frame_lag_s);
+    assert_loops_never_waited(&result);
 }
 
 #[test]
 fn walker_partitioned_for_60_s_mid_walk() {
     let result = run(Row::WalkerPartition60s);
     assert_caught_up(&result);
-    assert!(result.walker_max_loop_lag_s < 1.0, "{}", result.walker_max_loop_lag_s);
+    assert_loops_never_waited(&result);
 }
 
 #[test]
 fn drone_link_at_1_mbit_without_pacing() {
     let result = run(Row::Drone1Mbit);
     // The flight kept its frame rate; the window kept resends from flooding the link.
-    assert!(result.drone_max_frame_lag_s < 1.0, "{}", result.drone_max_frame_lag_s);
+    assert_loops_never_waited(&result);
     let depth = &result.streams[0];
     assert!(depth.sent > 0);
     assert!(
@@ -125,9 +145,16 @@ fn a_drone_link_at_256_kbit_never_makes_the_walker_fall() {
     for (seed, r) in (1..).zip(&results) {
         eprintln!(
             "seed {seed}: outcome {} falls {} collisions {} path {:.2} m, drone thinned {} of {} frames",
-            r.outcome, r.falls, r.collisions, r.path_length_m, r.drone_frames_thinned, r.drone_frames
+            r.outcome,
+            r.falls,
+            r.collisions,
+            r.path_length_m,
+            r.drone_frames_thinned,
+            r.drone_frames
         );
         assert_eq!((r.falls, r.collisions), (0, 0), "seed {seed}: {r:?}");
-        assert!(r.exactly_once() && r.given_up == 0, "seed {seed}: {r:?}");
+        // The drone is stopped once the walker is done: what it had not delivered is
+        // still in its outbox, and nothing is in the database twice.
+        assert!(r.nothing_lost() && r.given_up == 0, "seed {seed}: {r:?}");
     }
 }

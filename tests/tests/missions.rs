@@ -122,3 +122,54 @@ async fn garbage_on_every_key_leaves_the_mission_unaffected() {
     };
     assert_succeeded(&run_in_process(&opts).await.expect("mission runs"));
 }
+
+/// A goal inside a closed pen: once the drone's map is complete the planner's grid search
+/// proves there is no way in, and the walker ends the mission as `goal_unreachable` with
+/// the reason in the report, soon, instead of standing until its time limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_goal_in_a_closed_pen_ends_as_unreachable() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("pen.toml");
+    let wall = |id: &str, x: f64, y: f64, sx: f64, sy: f64| {
+        format!(
+            "[[solids]]\ntype = \"box\"\nid = \"{id}\"\ncenter_xy_m = [{x}, {y}]\nsize_m = [{sx}, {sy}, 1.0]\ntexture = 60.0\n\n"
+        )
+    };
+    let mut scenario = String::from(
+        "name = \"pen\"\nmap_resolution_m = 0.04\n\n[area]\nx_m = [-0.5, 7.5]\ny_m = [-0.5, 4.5]\n\n\
+         [floor]\nheight_m = 0.0\ntexture = 40.0\n\n\
+         [walker]\nstart_xy_m = [1.0, 2.0]\nstart_yaw_rad = 0.0\ngoal_xy_m = [5.0, 2.0]\n\n\
+         [drone]\naltitude_m = 3.5\nspeed_mps = 0.8\nyaw_rate_radps = 0.6\ncamera_pitch_rad = 0.0\n\n\
+         [drone.lawnmower]\nx_m = [0.0, 7.0]\ny_m = [0.0, 4.0]\nline_spacing_m = 1.7\n\n",
+    );
+    // A 1.4 m square pen of 1 m high walls, 10 cm thick, around the goal.
+    scenario += &wall("pen_west", 4.25, 2.0, 0.1, 1.6);
+    scenario += &wall("pen_east", 5.75, 2.0, 0.1, 1.6);
+    scenario += &wall("pen_south", 5.0, 1.25, 1.6, 0.1);
+    scenario += &wall("pen_north", 5.0, 2.75, 1.6, 0.1);
+    std::fs::write(&path, scenario).expect("scenario written");
+    let opts = MissionOptions {
+        scenario: path.display().to_string(),
+        mode: Mode::Sequential,
+        ..Default::default()
+    };
+    let report = run_in_process(&opts).await.expect("mission runs");
+    let summary = serde_json::to_string_pretty(&report).unwrap_or_default();
+    assert_eq!(report.outcome, "goal_unreachable", "{summary}");
+    assert!(!report.success);
+    let detail = report.outcome_detail.as_deref().unwrap_or_default();
+    assert!(detail.contains("complete map"), "{detail}");
+    assert_eq!((report.falls, report.collisions), (0, 0), "{summary}");
+    // Proven within seconds of the start, not at the 400 s limit.
+    let started = report
+        .events
+        .iter()
+        .find(|e| e.kind == "walker_started")
+        .map(|e| e.t_s)
+        .expect("the walker started");
+    assert!(
+        report.sim_time_s - started < 60.0,
+        "gave up {:.1} s after starting",
+        report.sim_time_s - started
+    );
+}

@@ -48,6 +48,7 @@ pub fn finish(
     report.mapping = mapping;
     report.walker.batches_fetched = run.batches_fetched;
     report.walker.max_loop_lag_s = run.max_loop_lag_s;
+    report.walker.max_network_wait_s = run.max_network_wait_s;
     let mut patches = StreamSummary::of(&run.patches);
     patches.given_up += run.handover_failures;
     report

@@ -60,10 +60,14 @@ pub struct WalkerSummary {
     /// not yet seen by its laser or the server's map.
     #[serde(default)]
     pub held_for_unseen_ground_s: f64,
-    /// The longest the control loop fell behind the clock, wall seconds: it never waits
-    /// on the network, so this stays at the loop's own jitter on any link.
+    /// The longest the control loop fell behind the clock, wall seconds: its own work
+    /// (planning rounds) and the machine's load, never the network.
     #[serde(default)]
     pub max_loop_lag_s: f64,
+    /// The longest the loop spent in one turn's network hand-offs, wall seconds: it never
+    /// waits on the network, so this stays far below a control period on any link.
+    #[serde(default)]
+    pub max_network_wait_s: f64,
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]

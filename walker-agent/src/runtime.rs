@@ -47,6 +47,9 @@ pub struct WalkerRun {
     pub batches_fetched: u32,
     /// The longest the control loop fell behind the clock while walking, wall seconds.
     pub max_loop_lag_s: f64,
+    /// The longest the loop spent in one turn's network hand-offs (patches, keyframes,
+    /// telemetry), wall seconds.
+    pub max_network_wait_s: f64,
     /// Sessions reopened because the link carried nothing.
     pub session_reopens: u64,
     /// Every message of the walker's streams was acknowledged.
@@ -123,6 +126,7 @@ pub async fn run(
         DEFAULT_LOG_EVERY,
     );
     let mut max_lag_s: f64 = 0.0;
+    let mut max_network_wait_s: f64 = 0.0;
     let mut failures = 0u64;
     info!(
         robot = config.robot.as_str(),
@@ -156,6 +160,7 @@ pub async fn run(
                 walker.give_up_starting(format!("{expired}: {what}"));
             }
         }
+        let handing = Instant::now();
         if now >= next_patch_s && patches.unacked_count() < PATCHES_IN_FLIGHT {
             next_patch_s = now + config.walker.patch_period_s;
             if let Some(patch) = walker.laser_patch(&config.robot) {
@@ -175,6 +180,7 @@ pub async fn run(
                 warn!("telemetry not sent: {e}");
             }
         }
+        max_network_wait_s = max_network_wait_s.max(handing.elapsed().as_secs_f64());
         if now >= next_progress_s {
             next_progress_s = now + 10.0;
             walker.log_progress();
@@ -222,6 +228,7 @@ pub async fn run(
         keyframes,
         batches_fetched: feed.fetched(),
         max_loop_lag_s: max_lag_s,
+        max_network_wait_s,
         session_reopens: team.reopens(),
         all_acknowledged,
         handover_failures: failures,

@@ -719,6 +719,7 @@ impl Walker {
                 stopped_for_stale_map_s: 0.0,
                 held_for_unseen_ground_s: self.held_for_unseen_ground_s,
                 max_loop_lag_s: 0.0,
+                max_network_wait_s: 0.0,
             },
             map: truth.grade_map(self.terrain.elevation()),
             localization: estimated.then(|| {
