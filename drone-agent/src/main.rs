@@ -59,7 +59,11 @@ async fn fly(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
         mission_epoch_ms: clock.epoch_unix_ms(),
         ..config
     };
-    let team = link::TeamSession::open(&args.team.link_config(link::Mode::Client)).await?;
+    let team = link::TeamSession::open(
+        &args.team.link_config(link::Mode::Client),
+        args.team.wait_limit()?,
+    )
+    .await?;
     let (stop, shutdown) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
         if tokio::signal::ctrl_c().await.is_ok() {

@@ -28,6 +28,11 @@ pub enum LinkError {
     Blocking(String),
     #[error(transparent)]
     Outbox(#[from] crate::outbox::OutboxError),
+    #[error("{expired}; the last attempt: {last}")]
+    NeverConnected {
+        expired: crate::wait::WaitExpired,
+        last: String,
+    },
     #[error("clock rate must be finite and > 0, got {0}")]
     BadClockRate(f64),
 }

@@ -51,8 +51,13 @@ pub struct TeamSession {
 impl TeamSession {
     /// Opens a session for `config` that is reopened when a stream reports a stall
     /// (clients and peers; a router serves the team and is never reopened).
-    pub async fn open(config: &LinkConfig) -> Result<Self, LinkError> {
-        let session = open_session(config).await?;
+    ///
+    /// A client whose router does not answer keeps trying, saying so every few seconds,
+    /// for up to `wait_limit`: zenoh fails a client's open when its first connection
+    /// times out, and over a link losing 30 % of its packets the TCP and zenoh
+    /// handshakes of one attempt did (a drone then never flew).
+    pub async fn open(config: &LinkConfig, wait_limit: Duration) -> Result<Self, LinkError> {
+        let session = open_retrying(config, wait_limit).await?;
         let reopenable = config.mode != crate::session::Mode::Router;
         let team = Self::with(session, reopenable.then(|| config.clone()));
         let supervisor = reopenable.then(|| {
@@ -162,6 +167,30 @@ async fn supervise(inner: std::sync::Weak<Inner>, wake: Arc<Notify>) {
                     "reopening the Zenoh session failed (retrying on the next stall): {e}"
                 )
             }
+        }
+    }
+}
+
+/// [`open_session`], tried again after a failure to connect until `wait_limit` passes.
+async fn open_retrying(config: &LinkConfig, wait_limit: Duration) -> Result<Session, LinkError> {
+    let mut wait = crate::wait::BoundedWait::new(
+        format!("a Zenoh session to {:?}", config.connect),
+        wait_limit,
+        crate::wait::DEFAULT_LOG_EVERY,
+    );
+    loop {
+        match open_session(config).await {
+            Ok(session) => return Ok(session),
+            Err(LinkError::Zenoh(e)) if config.mode != crate::session::Mode::Router => {
+                if let Err(expired) = wait.check(|| format!("the last attempt failed: {e}")) {
+                    return Err(LinkError::NeverConnected {
+                        expired,
+                        last: e.to_string(),
+                    });
+                }
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+            Err(e) => return Err(e),
         }
     }
 }

@@ -735,7 +735,7 @@ async fn a_restarted_sender_resends_its_outbox_and_continues_its_sequence() {
 async fn a_stream_that_carries_nothing_reopens_the_session() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let router = open_session(&LinkConfig::router(&endpoint)).await.unwrap();
-    let drone = TeamSession::open(&LinkConfig::client(&endpoint))
+    let drone = TeamSession::open(&LinkConfig::client(&endpoint), Duration::from_secs(60))
         .await
         .unwrap();
     let (first_session, _) = drone.current();

@@ -100,12 +100,18 @@ pub async fn run_in_process(opts: &MissionOptions) -> Result<MissionReport, Miss
     let server_session = link::open_session(&LinkConfig::router(endpoint.clone()))
         .await
         .context("server session")?;
-    let drone_session = link::TeamSession::open(&LinkConfig::client(endpoint.clone()))
-        .await
-        .context("drone session")?;
-    let walker_session = link::TeamSession::open(&LinkConfig::client(endpoint.clone()))
-        .await
-        .context("walker session")?;
+    let drone_session = link::TeamSession::open(
+        &LinkConfig::client(endpoint.clone()),
+        Duration::from_secs(60),
+    )
+    .await
+    .context("drone session")?;
+    let walker_session = link::TeamSession::open(
+        &LinkConfig::client(endpoint.clone()),
+        Duration::from_secs(60),
+    )
+    .await
+    .context("walker session")?;
     let (stop, shutdown) = tokio::sync::watch::channel(false);
     if opts.garbage {
         let session = link::open_session(&LinkConfig::client(endpoint))

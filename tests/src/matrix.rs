@@ -368,11 +368,7 @@ pub fn run_row(row: Row, config: &MatrixConfig) -> anyhow::Result<RowResult> {
             Some(restarted)
         }
     };
-    let packets_dropped = ["drone", "walker"]
-        .iter()
-        .map(|r| lab.fault_drops(r).map(|d| d.packets).unwrap_or(0))
-        .sum();
-    finish(row, &mission, team, healed, packets_dropped, started, notes)
+    finish(row, &mission, team, healed, started, notes)
 }
 
 fn start_proxy(mission: &Mission, seed: u64) -> anyhow::Result<Program> {
@@ -404,7 +400,6 @@ fn finish(
     mission: &Mission,
     mut team: Team,
     healed: Option<Instant>,
-    packets_dropped: u64,
     started: Instant,
     notes: String,
 ) -> anyhow::Result<RowResult> {
@@ -421,6 +416,11 @@ fn finish(
     }
     let drone = team.drone.wait_timeout(DRONE_TIMEOUT).ok();
     let drone_summary: Option<drone_agent::DroneSummary> = team.drone.summary().ok();
+    // Read once the robots are done: a rule that stays for the whole mission counts on.
+    let packets_dropped = ["drone", "walker"]
+        .iter()
+        .map(|r| mission.lab.fault_drops(r).map(|d| d.packets).unwrap_or(0))
+        .sum();
     team.server.interrupt()?;
     team.server.wait_timeout(Duration::from_secs(30))?;
     let streams = account(mission)?;

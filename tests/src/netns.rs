@@ -59,6 +59,8 @@ pub struct NetLab {
     /// Namespaces created so far (the hub first), removed in reverse on drop.
     created: Vec<String>,
     nodes: Vec<Node>,
+    /// What rules removed by [`NetLab::heal`] had dropped, per role.
+    healed_drops: std::sync::Mutex<std::collections::BTreeMap<String, Dropped>>,
 }
 
 /// Packets and bytes a fault rule or qdisc dropped.
@@ -88,6 +90,7 @@ impl NetLab {
             hub: format!("{prefix}-hub"),
             created: Vec::new(),
             nodes: Vec::new(),
+            healed_drops: Default::default(),
         };
         lab.add_namespace(&lab.hub.clone())?;
         ip(&["-n", &lab.hub, "link", "add", "br0", "type", "bridge"])?;
@@ -162,6 +165,16 @@ impl NetLab {
 
     /// Removes `role`'s loss or partition rules (nothing to do when there are none).
     pub fn heal(&self, role: &str) -> Result<(), NetnsError> {
+        let dropped = self.current_drops(role)?;
+        {
+            let mut healed = self
+                .healed_drops
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            let total = healed.entry(role.to_owned()).or_default();
+            total.packets += dropped.packets;
+            total.bytes += dropped.bytes;
+        }
         let script = format!("table inet {FAULT_TABLE}\ndelete table inet {FAULT_TABLE}\n");
         nft_script(&self.node(role)?.netns, &script)
     }
@@ -178,8 +191,24 @@ impl NetLab {
         nft_script(&self.node(role)?.netns, &script)
     }
 
-    /// What `role`'s fault rules have dropped so far (zero when there are none).
+    /// What `role`'s fault rules have dropped so far, healed ones included.
     pub fn fault_drops(&self, role: &str) -> Result<Dropped, NetnsError> {
+        let current = self.current_drops(role)?;
+        let healed = self
+            .healed_drops
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .get(role)
+            .copied()
+            .unwrap_or_default();
+        Ok(Dropped {
+            packets: current.packets + healed.packets,
+            bytes: current.bytes + healed.bytes,
+        })
+    }
+
+    /// What `role`'s present fault rules have dropped (zero when there are none).
+    fn current_drops(&self, role: &str) -> Result<Dropped, NetnsError> {
         let ns = &self.node(role)?.netns;
         let listed = run(Command::new("ip").args(["netns", "exec", ns, "nft", "list", "ruleset"]))?;
         Ok(sum_counters(&String::from_utf8_lossy(&listed.stdout)))

@@ -109,6 +109,17 @@ pub struct SeenGroundGuard {
     pub wait_for_laser_s: f64,
     /// How far past the last seen ground the blocked footprint is put.
     pub block_step_m: f64,
+    /// Radius of the circle whose cells must be seen before a foot may land in it: the
+    /// feet (±0.25, ±0.15 m) lie 0.29 m from the centre, beyond the planner's 0.28 m
+    /// footprint, and a cell counts by its centre, half a 4 cm cell's diagonal from its
+    /// edge. On the planner's radius a rear foot stepped off the walkway's unseen edge
+    /// while the map was thin.
+    #[serde(default = "default_feet_radius_m")]
+    pub feet_radius_m: f64,
+}
+
+fn default_feet_radius_m() -> f64 {
+    0.32
 }
 
 impl Default for SeenGroundGuard {
@@ -118,6 +129,7 @@ impl Default for SeenGroundGuard {
             margin_m: 0.08,
             wait_for_laser_s: 3.0,
             block_step_m: 0.08,
+            feet_radius_m: default_feet_radius_m(),
         }
     }
 }

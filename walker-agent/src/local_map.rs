@@ -70,7 +70,9 @@ impl LocalTerrain {
     /// How far the footprint circle (`radius_m`) can move from `from` along the unit
     /// `direction` over seen ground, up to `reach_m`: the first position whose circle
     /// holds an unseen cell outside the circle the walker stands on ends it. Off the map
-    /// counts as unseen.
+    /// counts as unseen; unseen cells already blocked do not: the planner keeps every
+    /// path's footprint off them, and a walker a few centimetres beside its path must not
+    /// stand before them for ever (it did, 120 times in a row, on a 256 kbit/s map).
     pub fn seen_ahead_m(
         &self,
         from: Point2<f64>,
@@ -86,7 +88,7 @@ impl LocalTerrain {
             let center = from + direction * next;
             let unseen = circle_cells(&g, center, radius_m)
                 .filter(|&c| (g.center_of(c) - from).norm() > radius_m)
-                .any(|c| c == OFF_MAP || !self.is_seen(c));
+                .any(|c| c == OFF_MAP || !(self.is_seen(c) || self.blocked_unseen.contains(&c)));
             if unseen {
                 return travelled;
             }
@@ -96,11 +98,11 @@ impl LocalTerrain {
     }
 
     /// Blocks for planning the unseen cells of the circle at `center` (see
-    /// `blocked_unseen`); returns how many.
+    /// `blocked_unseen`); returns how many were not blocked before.
     pub fn block_unseen_around(&mut self, center: Point2<f64>, radius_m: f64) -> usize {
         let g = *self.elevation.geometry();
         let cells: Vec<CellIndex> = circle_cells(&g, center, radius_m)
-            .filter(|&c| c != OFF_MAP && !self.is_seen(c))
+            .filter(|&c| c != OFF_MAP && !self.is_seen(c) && !self.blocked_unseen.contains(&c))
             .collect();
         for &c in &cells {
             self.blocked_unseen.insert(c);

@@ -109,7 +109,11 @@ async fn walk(args: Args, scenario: &sim::Scenario) -> anyhow::Result<bool> {
         wait_limit: args.team.wait_limit()?,
     };
     let clock = args.team.clock()?;
-    let team = link::TeamSession::open(&args.team.link_config(link::Mode::Client)).await?;
+    let team = link::TeamSession::open(
+        &args.team.link_config(link::Mode::Client),
+        args.team.wait_limit()?,
+    )
+    .await?;
     let (stop, shutdown) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
         if tokio::signal::ctrl_c().await.is_ok() {

@@ -583,7 +583,7 @@ impl Walker {
             self.terrain.seen_ahead_m(
                 body.translation.vector.into(),
                 direction,
-                self.config.navigator.footprint.footprint_radius_m,
+                guard.feet_radius_m,
                 reach_m,
             )
         };
@@ -595,11 +595,15 @@ impl Walker {
         let since = *self.held_since_s.get_or_insert(self.now_s);
         self.held_for_unseen_ground_s += self.config.control_period_s;
         if allowed < 1e-3 && self.now_s - since > guard.wait_for_laser_s {
+            // The circle that stopped the walker and one a step past it.
+            let radius_m = guard.feet_radius_m;
+            let stopped_at =
+                body.translation.vector + direction * (seen_m + 0.5 * guard.block_step_m);
             let at = body.translation.vector + direction * (seen_m + guard.block_step_m);
-            let blocked = self.terrain.block_unseen_around(
-                at.into(),
-                self.config.navigator.footprint.footprint_radius_m,
-            );
+            let blocked = self
+                .terrain
+                .block_unseen_around(stopped_at.into(), radius_m)
+                + self.terrain.block_unseen_around(at.into(), radius_m);
             tracing::info!(
                 x_m = format!("{:.2}", at.x),
                 y_m = format!("{:.2}", at.y),

@@ -170,6 +170,7 @@ impl<M: WireMessage + Sequenced> ReliableSender<M> {
             .map_err(|e| LinkError::Blocking(e.to_string()))??
         };
         let restored_bytes: usize = restored.iter().map(|m| m.bytes.len()).sum();
+        let restored_until = restored.iter().map(|m| m.seq).max();
         if !restored.is_empty() {
             tracing::info!(key = %keys.data_key(), messages = restored.len(), bytes = restored_bytes, outbox = outbox.name(), "resending what the outbox kept from the last run");
         }
@@ -196,6 +197,7 @@ impl<M: WireMessage + Sequenced> ReliableSender<M> {
             frames: BTreeMap::new(),
             acked: Vec::new(),
             backlog_since: None,
+            restored_until,
             receiver_present: false,
             pacer_next_free: Instant::now(),
         };
@@ -417,6 +419,9 @@ struct Driver {
     acked: Vec<Seq>,
     /// Since when the stream has held something unacknowledged without a break.
     backlog_since: Option<Instant>,
+    /// The last seq the outbox kept from an earlier run, until all of those are
+    /// acknowledged (a restart's catch-up, reported however quick it was).
+    restored_until: Option<Seq>,
     /// The receiver as last reported (for logging its comings and goings).
     receiver_present: bool,
     pacer_next_free: Instant,
@@ -582,6 +587,12 @@ impl Driver {
     fn note_backlog(&mut self) {
         let oldest = self.frames.values().next().map(|h| h.since);
         *lock(&self.shared.oldest_held) = oldest;
+        if let Some(until) = self.restored_until
+            && self.frames.keys().next().is_none_or(|&first| first > until)
+        {
+            self.restored_until = None;
+            tracing::info!(key = %self.shared.keys.data_key(), "stream caught up: what the outbox kept from the last run is acknowledged");
+        }
         if oldest.is_none()
             && let Some(since) = self.backlog_since.take()
         {
