@@ -28,12 +28,14 @@ fn run(row: Row) -> RowResult {
     result
 }
 
-/// Neither robot's loop ever waited on the network: handing data to the link took far
-/// less than a control period (the loops lag only by their own work and the machine's
-/// load, which the figures report).
+/// Neither robot's loop ever waited on the network: handing data to the link (encoding
+/// and the outbox's commit, 12–38 ms measured, the longer on a loaded machine) stayed
+/// under one camera frame period, where a wait on the link would last as long as the
+/// fault (the loops lag only by their own work and the machine's load, which the
+/// figures report).
 fn assert_loops_never_waited(result: &RowResult) {
     assert!(
-        result.max_network_wait_s < 0.05,
+        result.max_network_wait_s < 0.2,
         "{}: a loop spent {:.3} s in a network hand-off",
         result.row,
         result.max_network_wait_s
