@@ -17,6 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vision::Descriptor;
 
+use crate::heightfield::HeightField;
 use crate::scenario::{Direction, Rect, Scenario, Solid, SolidShape};
 use crate::world::{World, rough_patch_columns};
 
@@ -108,6 +109,13 @@ enum Patch {
         radius_m: f64,
         height_m: f64,
     },
+    /// One heightfield cell: corner heights `[z00, z10, z01, z11]` (x first) over the
+    /// square of side `cell_m` at `origin`, bilinear in between.
+    Bilinear {
+        origin: [f64; 2],
+        cell_m: f64,
+        z: [f64; 4],
+    },
 }
 
 impl Patch {
@@ -118,6 +126,13 @@ impl Patch {
             Patch::CylinderSide {
                 radius_m, height_m, ..
             } => TAU * radius_m * height_m,
+            // The quad through the four corners: exact for a planar cell, and the twist
+            // of a walkable terrain cell changes it by far less than the cell's area.
+            Patch::Bilinear { cell_m, z, .. } => {
+                let d1 = Vector3::new(cell_m, cell_m, z[3] - z[0]);
+                let d2 = Vector3::new(-cell_m, cell_m, z[2] - z[1]);
+                0.5 * d1.cross(&d2).norm()
+            }
         }
     }
 
@@ -148,6 +163,20 @@ impl Patch {
                 let n = Vector3::new(phi.cos(), phi.sin(), 0.0);
                 let z = rng.random_range(0.0..=height_m);
                 (base + n * radius_m + Vector3::z() * z, n)
+            }
+            // Uniform in x, y (not in surface area: on walkable slopes the two differ by
+            // a few per cent within a cell), on the bilinear surface itself so the point
+            // is exposed.
+            Patch::Bilinear { origin, cell_m, z } => {
+                let (u, v): (f64, f64) = (rng.random(), rng.random());
+                let (b, c, e) = (z[1] - z[0], z[2] - z[0], z[0] - z[1] - z[2] + z[3]);
+                let height = z[0] + b * u + c * v + e * u * v;
+                let normal =
+                    Vector3::new(-(b + e * v) / cell_m, -(c + e * u) / cell_m, 1.0).normalize();
+                (
+                    Point3::new(origin[0] + u * cell_m, origin[1] + v * cell_m, height),
+                    normal,
+                )
             }
         }
     }
@@ -437,8 +466,46 @@ fn floor_patches(area: &Rect, z: f64) -> Vec<Patch> {
     .to_vec()
 }
 
+/// The surface cells and the border walls of a heightfield.
+fn heightfield_patches(field: &HeightField) -> Vec<Patch> {
+    let cell_m = field.cell_m();
+    let mut patches: Vec<Patch> = field
+        .cells()
+        .map(|(origin, z)| Patch::Bilinear { origin, cell_m, z })
+        .collect();
+    let (lo, hi) = field.bounds();
+    let centre = Point3::new(0.5 * (lo.x + hi.x), 0.5 * (lo.y + hi.y), 0.0);
+    let base = field.base_z_m();
+    for (a, b) in field.border() {
+        if a.z - base < 1e-9 && b.z - base < 1e-9 {
+            continue;
+        }
+        let mut normal = (b - a).cross(&Vector3::z()).normalize();
+        if normal.dot(&(a - centre)) < 0.0 {
+            normal = -normal;
+        }
+        let (a0, b0) = (Point3::new(a.x, a.y, base), Point3::new(b.x, b.y, base));
+        patches.push(Patch::Triangle {
+            a: a0,
+            b: b0,
+            c: b,
+            normal,
+        });
+        patches.push(Patch::Triangle {
+            a: a0,
+            b,
+            c: a,
+            normal,
+        });
+    }
+    patches
+}
+
 fn solid_patches(solid: &Solid) -> Vec<Patch> {
     match &solid.shape {
+        SolidShape::Heightfield { .. } => crate::world::solid_heightfield(solid)
+            .map(|f| heightfield_patches(&f))
+            .unwrap_or_default(),
         SolidShape::Box {
             center_xy_m,
             base_z_m,

@@ -8,6 +8,7 @@
 
 pub mod drone;
 pub mod gait;
+pub mod heightfield;
 pub mod imu;
 pub mod judge;
 pub mod landmarks;

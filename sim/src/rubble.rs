@@ -78,8 +78,10 @@ pub(crate) fn generate(
     generator: &RubbleGenerator,
     seed: u64,
 ) -> Result<(), ScenarioError> {
+    let origin = scenario.origin.clone();
     let check = Check {
-        origin: &scenario.origin,
+        origin: &origin,
+        dir: std::path::Path::new(""),
     };
     let written = scenario.solids.len();
     let start = Point2::from(scenario.walker.start_xy_m);

@@ -6,14 +6,21 @@
 //! meaningless (non-finite numbers, sizes ≤ 0, start outside the area, unknown ids…).
 
 use std::collections::HashSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde::Deserialize;
 
+use crate::heightfield::HeightSamples;
 use crate::rubble::{self, RubbleGenerator};
 
+/// Where the bundled scenarios' relative `file`s are resolved from: the repository's
+/// `scenarios/` directory this crate was built in (the crater's DEM lies outside the
+/// repository, at `../shared/data/terrain/volcano.csv` from its root).
+const BUILTIN_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios");
+
 /// A bundled scenario: its name, the origin used in error messages, and its text.
-const BUILTINS: [(&str, &str, &str); 2] = [
+const BUILTINS: [(&str, &str, &str); 3] = [
     (
         "scaffold",
         "scenarios/scaffold.toml",
@@ -23,6 +30,11 @@ const BUILTINS: [(&str, &str, &str); 2] = [
         "rubble",
         "scenarios/rubble.toml",
         include_str!("../../scenarios/rubble.toml"),
+    ),
+    (
+        "crater",
+        "scenarios/crater.toml",
+        include_str!("../../scenarios/crater.toml"),
     ),
 ];
 
@@ -42,7 +54,17 @@ pub enum ScenarioError {
         path: String,
         message: String,
     },
-    #[error("unknown builtin scenario `{name}` and no such file (builtins: scaffold, rubble)")]
+    /// A heightfield's height file is missing or malformed; `source` names its line.
+    #[error("{origin}: {path}: {source}")]
+    Dem {
+        origin: String,
+        path: String,
+        #[source]
+        source: crate::heightfield::DemError,
+    },
+    #[error(
+        "unknown builtin scenario `{name}` and no such file (builtins: scaffold, rubble, crater)"
+    )]
     UnknownBuiltin { name: String },
 }
 
@@ -126,6 +148,18 @@ pub enum SolidShape {
         amplitude_m: f64,
         cell_m: f64,
         seed: u64,
+    },
+    /// Terrain from a height file: the solid between `base_z_m` and the surface
+    /// `base_z_m + scale_z · height`, bilinear between samples; sample (row i, column j)
+    /// lies at `origin_xy_m + (j, i) · cell_m`.
+    Heightfield {
+        /// The file as resolved (relative paths against the scenario file's directory).
+        file: PathBuf,
+        origin_xy_m: [f64; 2],
+        cell_m: f64,
+        scale_z: f64,
+        base_z_m: f64,
+        samples: Arc<HeightSamples>,
     },
 }
 
@@ -224,7 +258,8 @@ impl Scenario {
             origin: origin.clone(),
             source,
         })?;
-        Self::from_toml_str_with_seed(&text, &origin, seed)
+        let dir = path.as_ref().parent().unwrap_or(Path::new(""));
+        Self::from_toml_str_in(&text, &origin, dir, seed)
     }
 
     /// Parses and checks scenario text; `origin_name` prefixes every error message.
@@ -234,13 +269,26 @@ impl Scenario {
 
     /// As [`from_toml_str`](Self::from_toml_str), with a generator seed override.
     /// Generation builds a world and flood-fills it per attempt (about 0.5 s for rubble).
+    /// Relative heightfield files resolve against the current directory.
     pub fn from_toml_str_with_seed(
         text: &str,
         origin_name: &str,
         seed: Option<u64>,
     ) -> Result<Scenario, ScenarioError> {
+        Self::from_toml_str_in(text, origin_name, Path::new(""), seed)
+    }
+
+    /// As [`from_toml_str_with_seed`](Self::from_toml_str_with_seed), with relative
+    /// heightfield files resolved against `dir` (the scenario file's directory).
+    pub fn from_toml_str_in(
+        text: &str,
+        origin_name: &str,
+        dir: &Path,
+        seed: Option<u64>,
+    ) -> Result<Scenario, ScenarioError> {
         let check = Check {
             origin: origin_name,
+            dir,
         };
         let raw = check.parse(text)?;
         let (mut scenario, generator) = check.scenario(raw)?;
@@ -251,7 +299,8 @@ impl Scenario {
         Ok(scenario)
     }
 
-    /// A bundled scenario: "scaffold" (seed unused) or "rubble" (solids from `seed`).
+    /// A bundled scenario: "scaffold" and "crater" (seed unused) or "rubble" (solids from
+    /// `seed`). The crater reads its DEM relative to the repository's `scenarios/`.
     pub fn builtin(name: &str, seed: u64) -> Result<Scenario, ScenarioError> {
         let (_, origin, text) = BUILTINS
             .iter()
@@ -259,7 +308,7 @@ impl Scenario {
             .ok_or_else(|| ScenarioError::UnknownBuiltin {
                 name: name.to_owned(),
             })?;
-        Self::from_toml_str_with_seed(text, origin, Some(seed))
+        Self::from_toml_str_in(text, origin, Path::new(BUILTIN_DIR), Some(seed))
     }
 
     /// A builtin name, or else a path to a scenario file.
@@ -368,6 +417,7 @@ enum SolidKind {
     Stairs,
     Cylinder,
     RoughPatch,
+    Heightfield,
 }
 
 /// Every field any solid may have; [`Check::solid`] enforces which belong to which type.
@@ -392,6 +442,9 @@ pub(crate) struct RawSolid {
     amplitude_m: Option<f64>,
     cell_m: Option<f64>,
     seed: Option<u64>,
+    file: Option<String>,
+    origin_xy_m: Option<[f64; 2]>,
+    scale_z: Option<f64>,
 }
 
 impl RawSolid {
@@ -410,6 +463,9 @@ impl RawSolid {
             ("amplitude_m", self.amplitude_m.is_some()),
             ("cell_m", self.cell_m.is_some()),
             ("seed", self.seed.is_some()),
+            ("file", self.file.is_some()),
+            ("origin_xy_m", self.origin_xy_m.is_some()),
+            ("scale_z", self.scale_z.is_some()),
         ];
         flags
             .iter()
@@ -426,6 +482,7 @@ fn allowed_fields(kind: SolidKind) -> &'static [&'static str] {
         SolidKind::Stairs => &["footprint", "rise", "steps", "height_m"],
         SolidKind::Cylinder => &["center_xy_m", "radius_m", "height_m"],
         SolidKind::RoughPatch => &["footprint", "amplitude_m", "cell_m", "seed"],
+        SolidKind::Heightfield => &["file", "origin_xy_m", "cell_m", "scale_z"],
     }
 }
 
@@ -444,6 +501,8 @@ struct RawEvent {
 #[derive(Clone, Copy)]
 pub(crate) struct Check<'a> {
     pub(crate) origin: &'a str,
+    /// Directory relative heightfield files are resolved against.
+    pub(crate) dir: &'a Path,
 }
 
 impl Check<'_> {
@@ -769,11 +828,70 @@ impl Check<'_> {
                     seed: s.seed.unwrap_or(0),
                 }
             }
+            SolidKind::Heightfield => self.heightfield(path, &s, area, base_z_m)?,
         };
         Ok(Solid {
             id: s.id,
             texture_per_m2,
             shape,
+        })
+    }
+
+    /// Reads the height file and checks the grid: the centre of the sampled rectangle
+    /// inside the area, every surface value finite and not below the base.
+    fn heightfield(
+        &self,
+        path: &str,
+        s: &RawSolid,
+        area: &Rect,
+        base_z_m: f64,
+    ) -> Result<SolidShape, ScenarioError> {
+        let p = |name: &str| format!("{path}.{name}");
+        let need = |name: &str| self.err(p(name), "required for a Heightfield solid");
+        let file = s.file.as_ref().ok_or_else(|| need("file"))?;
+        if file.trim().is_empty() {
+            return Err(self.err(p("file"), "must not be empty"));
+        }
+        let origin_xy_m = s.origin_xy_m.ok_or_else(|| need("origin_xy_m"))?;
+        self.finite(&p("origin_xy_m"), origin_xy_m[0])?;
+        self.finite(&p("origin_xy_m"), origin_xy_m[1])?;
+        let cell_m = self.positive(&p("cell_m"), s.cell_m.ok_or_else(|| need("cell_m"))?)?;
+        let scale_z = self.finite(&p("scale_z"), s.scale_z.unwrap_or(1.0))?;
+        let resolved = self.dir.join(file);
+        let dem = |source| ScenarioError::Dem {
+            origin: self.origin.to_owned(),
+            path: p("file"),
+            source,
+        };
+        let samples = HeightSamples::read(&resolved).map_err(dem)?;
+        for (i, &line) in samples.lines.iter().enumerate() {
+            for j in 0..samples.cols {
+                let z = base_z_m + scale_z * samples.get(i, j);
+                if !(z.is_finite() && z >= base_z_m) {
+                    return Err(dem(crate::heightfield::DemError {
+                        file: resolved.display().to_string(),
+                        line,
+                        message: format!(
+                            "height {} of row {} gives a surface at {z} m, below base_z_m {base_z_m} m",
+                            j + 1,
+                            i + 1
+                        ),
+                    }));
+                }
+            }
+        }
+        let centre = [
+            origin_xy_m[0] + 0.5 * (samples.cols - 1) as f64 * cell_m,
+            origin_xy_m[1] + 0.5 * (samples.rows - 1) as f64 * cell_m,
+        ];
+        self.inside(&p("origin_xy_m"), area, centre)?;
+        Ok(SolidShape::Heightfield {
+            file: resolved,
+            origin_xy_m,
+            cell_m,
+            scale_z,
+            base_z_m,
+            samples: Arc::new(samples),
         })
     }
 

@@ -16,6 +16,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use terrain::grid::{Grid, GridGeometry};
 
+use std::sync::Arc;
+
+use crate::heightfield::HeightField;
 use crate::scenario::{Direction, EventAction, Rect, Scenario, Solid, SolidShape};
 
 /// Where a ray hit: distance along the unit direction, map-frame point and outward
@@ -42,6 +45,8 @@ pub enum WorldError {
 struct WorldSolid {
     solid: Solid,
     parts: Vec<(Isometry3<f64>, SharedShape)>,
+    /// A heightfield solid's terrain (exact bilinear queries, outside the BVH).
+    field: Option<Arc<HeightField>>,
     active: bool,
 }
 
@@ -65,6 +70,8 @@ pub struct World {
     /// For each part of `compound`, the index of its solid.
     part_solid: Vec<usize>,
     compound: Option<Compound>,
+    /// The active heightfields with the index of their solid.
+    fields: Vec<(usize, Arc<HeightField>)>,
 }
 
 impl World {
@@ -100,9 +107,11 @@ impl World {
                     id: solid.id.clone().unwrap_or_else(|| "-".to_owned()),
                     reason,
                 })?;
+                let field = heightfield_of(&solid).map(Arc::new);
                 Ok(WorldSolid {
                     solid,
                     parts,
+                    field,
                     active: index < initial,
                 })
             })
@@ -116,6 +125,7 @@ impl World {
             next_event: 0,
             part_solid: Vec::new(),
             compound: None,
+            fields: Vec::new(),
         };
         world.rebuild();
         world.advance_to(0.0);
@@ -146,10 +156,14 @@ impl World {
     fn rebuild(&mut self) {
         let mut shapes = Vec::new();
         self.part_solid.clear();
+        self.fields.clear();
         for (i, s) in self.solids.iter().enumerate().filter(|(_, s)| s.active) {
             for part in &s.parts {
                 shapes.push(part.clone());
                 self.part_solid.push(i);
+            }
+            if let Some(field) = &s.field {
+                self.fields.push((i, field.clone()));
             }
         }
         self.compound = (!shapes.is_empty()).then(|| Compound::new(shapes));
@@ -197,7 +211,31 @@ impl World {
                     )
                 })
         });
-        solid.or(floor)
+        self.closer_field_hit(&ray, solid.or(floor), max_range_m, false)
+    }
+
+    /// `best`, or a heightfield hit closer than it.
+    fn closer_field_hit(
+        &self,
+        ray: &Ray,
+        mut best: Option<RayHit>,
+        max_range_m: f64,
+        brute_force: bool,
+    ) -> Option<RayHit> {
+        for (i, field) in &self.fields {
+            let limit = best.as_ref().map_or(max_range_m, |h| h.distance_m);
+            let hit = if brute_force {
+                field.cast_ray_brute_force(ray, limit)
+            } else {
+                field.cast_ray(ray, limit)
+            };
+            if let Some((t, normal)) = hit
+                && best.as_ref().is_none_or(|b| t < b.distance_m)
+            {
+                best = Some(self.hit(ray, *i, t, normal));
+            }
+        }
+        best
     }
 
     /// The same answer as [`cast_ray`](Self::cast_ray) by testing every part without the
@@ -210,6 +248,7 @@ impl World {
     ) -> Option<RayHit> {
         let ray = Ray::new(*origin, *dir_unit);
         let mut best = self.floor_hit(&ray, max_range_m);
+        best = self.closer_field_hit(&ray, best, max_range_m, true);
         let Some(compound) = &self.compound else {
             return best;
         };
@@ -258,17 +297,20 @@ impl World {
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn height_at(&self, x_m: f64, y_m: f64) -> f64 {
+        let ground = self
+            .fields
+            .iter()
+            .filter_map(|(_, f)| f.surface_z(x_m, y_m))
+            .fold(self.floor_height_m, f64::max);
         let Some(compound) = &self.compound else {
-            return self.floor_height_m;
+            return ground;
         };
         let top_z = compound.local_aabb().maxs.z + 1.0;
         let range = top_z - self.floor_height_m;
         let ray = Ray::new(Point3::new(x_m, y_m, top_z), -Vector3::z());
         CompositeShapeRef(compound)
             .cast_local_ray(&ray, range, true)
-            .map_or(self.floor_height_m, |(_, t)| {
-                (top_z - t).max(self.floor_height_m)
-            })
+            .map_or(ground, |(_, t)| (top_z - t).max(ground))
     }
 
     /// Exact top-surface height at every cell centre of `geometry`.
@@ -283,6 +325,13 @@ impl World {
 
     /// Whether `shape` placed at `map_from_shape` overlaps any solid (the floor excluded).
     pub fn intersects(&self, shape: &dyn Shape, map_from_shape: &Isometry3<f64>) -> bool {
+        if self
+            .fields
+            .iter()
+            .any(|(_, f)| f.intersects(shape, map_from_shape))
+        {
+            return true;
+        }
         let Some(compound) = &self.compound else {
             return false;
         };
@@ -295,7 +344,33 @@ impl World {
     }
 }
 
-/// Convex parts of a solid in the map frame.
+/// The terrain of a heightfield solid, `None` for other solids.
+pub fn solid_heightfield(solid: &Solid) -> Option<HeightField> {
+    heightfield_of(solid)
+}
+
+fn heightfield_of(solid: &Solid) -> Option<HeightField> {
+    match &solid.shape {
+        SolidShape::Heightfield {
+            origin_xy_m,
+            cell_m,
+            scale_z,
+            base_z_m,
+            samples,
+            ..
+        } => Some(HeightField::new(
+            samples,
+            *origin_xy_m,
+            *cell_m,
+            *scale_z,
+            *base_z_m,
+        )),
+        _ => None,
+    }
+}
+
+/// Convex parts of a solid in the map frame (none for a heightfield, which is queried
+/// exactly outside the BVH).
 fn solid_parts(solid: &Solid) -> Result<Vec<(Isometry3<f64>, SharedShape)>, String> {
     match &solid.shape {
         SolidShape::Box {
@@ -356,6 +431,7 @@ fn solid_parts(solid: &Solid) -> Result<Vec<(Isometry3<f64>, SharedShape)>, Stri
                 (iso, SharedShape::new(Cuboid::new(half)))
             })
             .collect()),
+        SolidShape::Heightfield { .. } => Ok(Vec::new()),
     }
 }
 
@@ -489,6 +565,9 @@ pub(crate) fn rough_patch_columns(
 /// Axis-aligned bounds `(min, max)` of a solid in the map frame, merged from its parts;
 /// `None` when its geometry is degenerate. What a scorer needs to watch a solid.
 pub fn solid_bounds(solid: &Solid) -> Option<(Point3<f64>, Point3<f64>)> {
+    if let Some(field) = heightfield_of(solid) {
+        return Some(field.bounds());
+    }
     solid_parts(solid)
         .ok()?
         .iter()

@@ -163,6 +163,81 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds_concurrent() {
     sweep("rubble", 3, Mode::Concurrent, bounds).await;
 }
 
+/// The crater (R's volcano DEM as a heightfield, `scenarios/crater.toml`) on estimates,
+/// sequential: the walker reaches the goal on the far side of the crater with no fall or
+/// collision, localizes with no wrong pose, and walks around the bowl rather than
+/// through it although the straight line from start to goal passes 0.4 m from its
+/// bottom. Seeds 1–3 measured: see the closing note of issue 15.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn crater_succeeds_on_estimated_poses() {
+    let seed = 1;
+    let report = on_estimates("crater", seed, Mode::Sequential).await;
+    let summary = serde_json::to_string_pretty(&report).unwrap_or_default();
+    assert!(report.success, "mission failed: {summary}");
+    assert_eq!((report.falls, report.collisions), (0, 0), "{summary}");
+    let loc = report.localization.as_ref().expect("localization ran");
+    assert_eq!(loc.wrong_poses, 0, "{summary}");
+    assert!(loc.position_rmse_m.is_some_and(|e| e < 0.1), "{summary}");
+    let est = report.estimation.as_ref().expect("the EKF ran");
+    assert!(est.position_rmse_m.is_some_and(|e| e < 0.1), "{summary}");
+
+    // The bowl's bottom on the ground truth: the lowest point inside the rim.
+    let scenario = sim::Scenario::builtin("crater", seed).expect("crater");
+    let world = sim::World::new(&scenario).expect("world");
+    let bottom = (0..71 * 71)
+        .map(|k| {
+            (
+                10.0 + 0.1 * f64::from(k % 71),
+                8.0 + 0.1 * f64::from(k / 71),
+            )
+        })
+        .min_by(|a, b| {
+            world
+                .height_at(a.0, a.1)
+                .total_cmp(&world.height_at(b.0, b.1))
+        })
+        .expect("points");
+    let rim = world.height_at(13.6, 9.0);
+    assert!(
+        rim - world.height_at(bottom.0, bottom.1) > 0.5,
+        "a bowl at {bottom:?}"
+    );
+    let [sx, sy] = scenario.walker.start_xy_m;
+    let [gx, gy] = scenario.walker.goal_xy_m;
+    let line_distance = ((gx - sx) * (sy - bottom.1) - (sx - bottom.0) * (gy - sy)).abs()
+        / (gx - sx).hypot(gy - sy);
+    assert!(line_distance < 1.0, "{line_distance}");
+    let dir = std::env::temp_dir().join(format!("tandem-estimated-crater-Sequential-{seed}"));
+    let track: Vec<serde_json::Value> = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("walker_track.json")).expect("walker track"),
+    )
+    .expect("track json");
+    let closest = track
+        .iter()
+        .filter_map(|p| {
+            let t = p.get("truth")?;
+            Some((t[0].as_f64()? - bottom.0).hypot(t[1].as_f64()? - bottom.1))
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(track.len() > 100, "{}", track.len());
+    assert!(
+        closest > 2.0,
+        "the walk came within {closest:.2} m of the bowl's bottom {bottom:?}"
+    );
+    eprintln!(
+        "crater seed {seed}: path {:.2} m (straight line {:.2} m), closest to the bowl's bottom {closest:.2} m, \
+         localized {}/{}, RMSE {:.3} m, EKF {:.3} m, {:.0} s simulated, {:.0} s wall",
+        report.walker.path_length_m,
+        (gx - sx).hypot(gy - sy),
+        loc.successes,
+        loc.queries,
+        loc.position_rmse_m.unwrap_or(f64::NAN),
+        est.position_rmse_m.unwrap_or(f64::NAN),
+        report.sim_time_s,
+        report.wall_time_s
+    );
+}
+
 /// The controls' mission: scaffold seed 1, sequential, on estimates, with localization
 /// and pruning as given.
 async fn control(localization: bool, prune: bool) -> MissionReport {
