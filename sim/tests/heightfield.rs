@@ -11,6 +11,7 @@ use parry3d_f64::shape::{Ball, Cuboid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim::landmarks::LandmarkField;
+use sim::scenario::SolidShape;
 use sim::{BaseState, Judge, Scenario, ScenarioError, World};
 
 fn volcano_path() -> PathBuf {
@@ -38,9 +39,26 @@ fn crater() -> (Scenario, World) {
     (s, w)
 }
 
-/// The crater's surface by hand: 0.4 m cells, z = −1.88 + 0.02·h, bilinear.
-fn expected_height(dem: &[Vec<f64>], x: f64, y: f64) -> f64 {
-    let (gx, gy) = (x / 0.4, y / 0.4);
+/// The crater's `(cell_m, scale_z, base_z_m)` as its file gives them.
+fn crater_scale(s: &Scenario) -> (f64, f64, f64) {
+    match &s.solids[0].shape {
+        SolidShape::Heightfield {
+            origin_xy_m,
+            cell_m,
+            scale_z,
+            base_z_m,
+            ..
+        } => {
+            assert_eq!(*origin_xy_m, [0.0, 0.0]);
+            (*cell_m, *scale_z, *base_z_m)
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+/// The crater's surface by hand: z = b + k·h, bilinear over cells of side c.
+fn expected_height(dem: &[Vec<f64>], (c, k, b): (f64, f64, f64), x: f64, y: f64) -> f64 {
+    let (gx, gy) = (x / c, y / c);
     let (j, i) = (
         (gx.floor() as usize).min(dem[0].len() - 2),
         (gy.floor() as usize).min(dem.len() - 2),
@@ -50,22 +68,28 @@ fn expected_height(dem: &[Vec<f64>], x: f64, y: f64) -> f64 {
         + dem[i][j + 1] * u * (1.0 - v)
         + dem[i + 1][j] * (1.0 - u) * v
         + dem[i + 1][j + 1] * u * v;
-    -1.88 + 0.02 * h
+    b + k * h
 }
 
 #[test]
 fn the_crater_world_is_the_bilinear_dem() {
     let dem = raw_volcano();
     assert_eq!((dem.len(), dem[0].len()), (87, 61));
-    let (_, w) = crater();
+    let (s, w) = crater();
+    let scale = crater_scale(&s);
+    let (c, k, b) = scale;
+    let (width, depth) = (60.0 * c, 86.0 * c);
+    assert_eq!((s.area.x_m, s.area.y_m), ([0.0, width], [0.0, depth]));
+    // The lowest height (94) on the floor.
+    assert!((b + k * 94.0).abs() < 1e-9);
     // Samples exactly, and bilinear in between.
-    assert!((w.height_at(0.0, 0.0) - (-1.88 + 0.02 * dem[0][0])).abs() < 1e-12);
-    assert!((w.height_at(24.0, 0.0) - (-1.88 + 0.02 * dem[0][60])).abs() < 1e-12);
-    assert!((w.height_at(0.0, 34.4) - (-1.88 + 0.02 * dem[86][0])).abs() < 1e-12);
+    assert!((w.height_at(0.0, 0.0) - (b + k * dem[0][0])).abs() < 1e-12);
+    assert!((w.height_at(width, 0.0) - (b + k * dem[0][60])).abs() < 1e-12);
+    assert!((w.height_at(0.0, depth) - (b + k * dem[86][0])).abs() < 1e-12);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for _ in 0..2000 {
         let (x, y) = (rng.random_range(0.0..24.0), rng.random_range(0.0..34.4));
-        let want = expected_height(&dem, x, y);
+        let want = expected_height(&dem, scale, x, y);
         assert!((w.height_at(x, y) - want).abs() < 1e-9, "({x}, {y})");
         // A vertical ray from above lands on the same surface.
         let hit = w
@@ -74,9 +98,8 @@ fn the_crater_world_is_the_bilinear_dem() {
         assert!((hit.point.z - want).abs() < 1e-9, "({x}, {y})");
         assert_eq!(hit.texture_density, 30.0);
     }
-    // The lowest sample (94) is on the floor, the summit (195) 2.02 m above it.
     let max = dem.iter().flatten().copied().fold(f64::MIN, f64::max);
-    assert_eq!(max, 195.0);
+    assert_eq!(max, 195.0, "R's volcano");
 }
 
 #[test]

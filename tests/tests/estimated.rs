@@ -164,10 +164,12 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds_concurrent() {
 }
 
 /// The crater (R's volcano DEM as a heightfield, `scenarios/crater.toml`) on estimates,
-/// sequential: the walker reaches the goal on the far side of the crater with no fall or
-/// collision, localizes with no wrong pose, and walks around the bowl rather than
-/// through it although the straight line from start to goal passes 0.4 m from its
-/// bottom. Seeds 1–3 measured: see the closing note of issue 15.
+/// sequential: the walker reaches the goal on the far side of the crater, whose bowl
+/// the straight line from the start passes within a metre of, with no fall or
+/// collision and no wrong pose. At this walkable scale the bowl (breached to the
+/// north-east, its walls under 30°) can be crossed: seed 1 went around it over the south
+/// rim (3.9 m from its bottom at closest), seed 3 straight through; the test reports
+/// which, it does not require one.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn crater_succeeds_on_estimated_poses() {
     let seed = 1;
@@ -220,10 +222,6 @@ async fn crater_succeeds_on_estimated_poses() {
         })
         .fold(f64::INFINITY, f64::min);
     assert!(track.len() > 100, "{}", track.len());
-    assert!(
-        closest > 2.0,
-        "the walk came within {closest:.2} m of the bowl's bottom {bottom:?}"
-    );
     eprintln!(
         "crater seed {seed}: path {:.2} m (straight line {:.2} m), closest to the bowl's bottom {closest:.2} m, \
          localized {}/{}, RMSE {:.3} m, EKF {:.3} m, {:.0} s simulated, {:.0} s wall",
