@@ -199,7 +199,7 @@ async fn crater_succeeds_on_estimated_poses() {
                 .total_cmp(&world.height_at(b.0, b.1))
         })
         .expect("points");
-    let rim = world.height_at(13.6, 9.0);
+    let rim = world.height_at(13.6, 8.0);
     assert!(
         rim - world.height_at(bottom.0, bottom.1) > 0.5,
         "a bowl at {bottom:?}"
