@@ -137,6 +137,8 @@ pub struct RowResult {
     /// From the fault's end (heal or restart) to the first catch-up a robot logged.
     pub heal_to_caught_up_s: Option<f64>,
     pub drone_bytes: u64,
+    /// The drone's messages' own bytes, each once (what a link with no resend carries).
+    pub drone_payload_bytes: u64,
     pub drone_resends: u64,
     pub drone_frames: u64,
     /// The frames a whole flight has at the camera's 5 Hz.
@@ -461,6 +463,7 @@ fn finish(
         given_up: walker_given_up + d.given_up(),
         heal_to_caught_up_s: caught_up,
         drone_bytes: d.depth.bytes + d.keyframes_stream.bytes,
+        drone_payload_bytes: d.depth.payload_bytes + d.keyframes_stream.payload_bytes,
         drone_resends: d.depth.resends + d.keyframes_stream.resends,
         drone_frames: d.frames,
         drone_frames_of_flight: (d.flight_duration_s

@@ -91,13 +91,15 @@ fn drone_link_at_1_mbit_without_pacing() {
     let result = run(Row::Drone1Mbit);
     // The flight kept its frame rate; the window kept resends from flooding the link.
     assert_loops_never_waited(&result);
-    let depth = &result.streams[0];
-    assert!(depth.sent > 0);
+    // No flood: what went on the wire stays near what there was to send (a flood put
+    // 327 MB on the wire for 17.6 MB of data).
+    assert!(result.drone_payload_bytes > 0);
     assert!(
-        result.drone_resends * 10 <= depth.sent,
-        "{} resends for {} messages",
+        result.drone_bytes as f64 <= 1.5 * result.drone_payload_bytes as f64,
+        "{} bytes on the wire ({} resends) for {} bytes of messages",
+        result.drone_bytes,
         result.drone_resends,
-        depth.sent
+        result.drone_payload_bytes
     );
 }
 

@@ -50,6 +50,12 @@ pub struct WalkerConfig {
     pub max_map_age_s: f64,
     /// A run succeeds when the true position ends within this distance of the goal.
     pub success_radius_m: f64,
+    /// On estimated poses, how far the walker may walk on odometry alone since its last
+    /// accepted localization before it stands and waits for the next: leg odometry drifts
+    /// with distance, and a walker keeping pace with a drone still mapping walked past
+    /// the landmarks served so far and arrived 0.5 m off its goal (rubble, concurrent).
+    #[serde(default = "default_max_walk_without_fix_m")]
+    pub max_walk_without_fix_m: f64,
     /// Walking time after which the mission counts as failed.
     pub time_limit_s: f64,
     /// How the walker keeps to ground that has been seen.
@@ -77,6 +83,7 @@ impl Default for WalkerConfig {
             laser_fusion_range_m: 3.0,
             max_map_age_s: 0.5,
             success_radius_m: 0.3,
+            max_walk_without_fix_m: default_max_walk_without_fix_m(),
             time_limit_s: 400.0,
             seen_ground: SeenGroundGuard::default(),
             patch_period_s: 0.5,
@@ -116,6 +123,10 @@ pub struct SeenGroundGuard {
     /// while the map was thin.
     #[serde(default = "default_feet_radius_m")]
     pub feet_radius_m: f64,
+}
+
+fn default_max_walk_without_fix_m() -> f64 {
+    1.0
 }
 
 fn default_feet_radius_m() -> f64 {

@@ -95,6 +95,10 @@ pub struct Walker {
     /// Since when the ground ahead has held the walker (unseen by laser and server).
     held_since_s: Option<f64>,
     held_for_unseen_ground_s: f64,
+    /// The odometry-frame position at the last accepted localization.
+    odom_at_fix: Option<nalgebra::Vector3<f64>>,
+    /// Whether the walker stands waiting for a localization (for its event).
+    waiting_for_fix: bool,
 }
 
 impl Walker {
@@ -133,6 +137,8 @@ impl Walker {
             outcome_detail: None,
             held_since_s: None,
             held_for_unseen_ground_s: 0.0,
+            odom_at_fix: None,
+            waiting_for_fix: false,
             body,
             estimator,
             pose_score: PoseScore::default(),
@@ -425,6 +431,11 @@ impl Walker {
             .map(vision::TrackedKeypoint::keypoint)
             .collect();
         let record = self.estimator.on_camera_frame(self.now_s, &keypoints);
+        if record.accepted
+            && let Some(estimate) = self.estimator.estimate()
+        {
+            self.odom_at_fix = Some(estimate.odom_from_body.translation.vector);
+        }
         self.pose_score
             .on_localization(&record, &self.body.map_from_body());
         if let Some(capture) = self.estimator.keyframe(self.now_s, tracked) {
@@ -553,7 +564,51 @@ impl Walker {
             return (VelocityCommand::default(), update.status);
         }
         let command = self.limit_to_seen_ground(update.command, estimate);
-        (command, update.status)
+        (
+            self.limit_to_localized_walk(command, estimate),
+            update.status,
+        )
+    }
+
+    /// Stands the walker still once it has walked `max_walk_without_fix_m` on odometry
+    /// alone since its last accepted localization, and turns it slowly on the spot (the
+    /// feet stay on the ground walked) so that its camera sweeps for landmarks, until the
+    /// next localization: standing still looking one way, a rubble walker never got one.
+    fn limit_to_localized_walk(
+        &mut self,
+        command: VelocityCommand,
+        estimate: &PoseEstimate,
+    ) -> VelocityCommand {
+        if self.config.poses != crate::config::PoseSource::Estimated {
+            return command;
+        }
+        let walked_m = self.odom_at_fix.map_or(0.0, |at| {
+            (estimate.odom_from_body.translation.vector - at)
+                .xy()
+                .norm()
+        });
+        let waiting = walked_m > self.config.max_walk_without_fix_m;
+        if waiting != self.waiting_for_fix {
+            self.waiting_for_fix = waiting;
+            let kind = if waiting {
+                "waiting_for_localization"
+            } else {
+                "localized_again"
+            };
+            self.recorder.event(
+                self.now_s,
+                kind,
+                Some(format!("{walked_m:.2} m on odometry")),
+            );
+        }
+        if !waiting {
+            return command;
+        }
+        VelocityCommand {
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            yaw_rate_radps: RELOCALIZING_YAW_RATE_RADPS,
+        }
     }
 
     /// The paper plans through unknown cells (traversability 0.1), but the walker steps
@@ -765,6 +820,10 @@ impl Walker {
 }
 
 /// 1 cm and 0.5° standard deviations: what a ground-truth pose claims.
+/// How fast a walker waiting for a localization turns on the spot: a slow sweep keeps
+/// the camera's frames sharp and tracked.
+const RELOCALIZING_YAW_RATE_RADPS: f64 = 0.3;
+
 fn ground_truth_covariance() -> [f64; 36] {
     let mut covariance = [0.0; 36];
     for i in 0..6 {

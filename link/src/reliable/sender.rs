@@ -66,6 +66,10 @@ pub struct StreamStats {
     pub messages: u64,
     /// Bytes of every frame put on the wire, resends included.
     pub bytes: u64,
+    /// Encoded bytes of the messages handed to the stream, each counted once: what
+    /// `bytes` would be on a link that never needed a resend.
+    #[serde(default)]
+    pub payload_bytes: u64,
     pub resends: u64,
     pub acked: u64,
     /// Messages the stream could not keep (the outbox failed): data lost.
@@ -246,6 +250,7 @@ impl<M: WireMessage + Sequenced> ReliableSender<M> {
         {
             let mut stats = lock(&shared.stats);
             stats.messages += 1;
+            stats.payload_bytes += bytes.len() as u64;
         }
         if self
             .queue
