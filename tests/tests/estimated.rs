@@ -166,8 +166,10 @@ async fn rubble_succeeds_on_estimated_poses_for_three_seeds_concurrent() {
     // Known regression: since planning rounds stopped holding the walker back (3.5 s
     // rounds near the goal had kept it tens of seconds behind the drone), the walker
     // keeps pace with a drone still mapping and walks stretches past the landmarks served
-    // so far; it now stands and turns after 1 m without a fix, and its EKF RMSE measured
-    // 0.049–0.108 m over seeds 1–3 (0.035 m before). Localization stays within 0.1 m.
+    // so far; it stands and turns after 1 m without a fix that corrected its estimate
+    // (a fix the filter rejects does not count: walking on those, a run ended 0.6 m off
+    // its goal with EKF RMSE 0.155 m). EKF RMSE 0.038/0.081/0.041 m over seeds 1–3, run
+    // side by side (0.035 m before the regression); localization stays within 0.1 m.
     let bounds = Bounds {
         position_m: 0.1,
         ekf_position_m: Some(0.15),

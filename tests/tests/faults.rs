@@ -92,7 +92,8 @@ fn drone_link_at_1_mbit_without_pacing() {
     // The flight kept its frame rate; the window kept resends from flooding the link.
     assert_loops_never_waited(&result);
     // No flood: what went on the wire stays near what there was to send (a flood put
-    // 327 MB on the wire for 17.6 MB of data).
+    // 327 MB on the wire for 17.6 MB of data; timeouts from the round trip alone, blind to
+    // the bytes ahead of a message, put 21.2 MB for 14.1 MB; 14.8 MB with 6 resends now).
     assert!(result.drone_payload_bytes > 0);
     assert!(
         result.drone_bytes as f64 <= 1.5 * result.drone_payload_bytes as f64,

@@ -98,6 +98,14 @@ pub struct LocalizationRecord {
     pub yaw_sigma_deg: Option<f64>,
 }
 
+impl LocalizationRecord {
+    /// True when this frame's pose corrected the walker's map-frame estimate; a pose the
+    /// alignment filter rejected as an outlier did not, however good it was.
+    pub fn corrected_estimate(&self) -> bool {
+        matches!(self.fused, Some("initialized" | "accepted" | "relocalized"))
+    }
+}
+
 pub struct OnboardEstimator {
     config: EstimatorConfig,
     ekf: LeggedEkf,

@@ -431,7 +431,7 @@ impl Walker {
             .map(vision::TrackedKeypoint::keypoint)
             .collect();
         let record = self.estimator.on_camera_frame(self.now_s, &keypoints);
-        if record.accepted
+        if record.corrected_estimate()
             && let Some(estimate) = self.estimator.estimate()
         {
             self.odom_at_fix = Some(estimate.odom_from_body.translation.vector);
@@ -571,9 +571,12 @@ impl Walker {
     }
 
     /// Stands the walker still once it has walked `max_walk_without_fix_m` on odometry
-    /// alone since its last accepted localization, and turns it slowly on the spot (the
-    /// feet stay on the ground walked) so that its camera sweeps for landmarks, until the
-    /// next localization: standing still looking one way, a rubble walker never got one.
+    /// alone since a localization last corrected its estimate, and turns it slowly on the
+    /// spot (the feet stay on the ground walked) so that its camera sweeps for landmarks,
+    /// until the next one does: standing still looking one way, a rubble walker never got
+    /// one. A pose the alignment filter rejects does not count: an estimate that drifted
+    /// past its own covariance rejects good poses, and walking on it took a rubble walker
+    /// 0.6 m off its goal; standing, the rejected poses agree and relocalize it.
     fn limit_to_localized_walk(
         &mut self,
         command: VelocityCommand,

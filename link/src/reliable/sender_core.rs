@@ -7,7 +7,11 @@
 //!   client drops puts for keys it knows no subscriber of) and the congestion window
 //!   admits it; the oldest goes first.
 //! - Its resend timer starts when its put returned, not when it was queued: a message
-//!   that waited behind a slow link is not resent for having waited.
+//!   that waited behind a slow link is not resent for having waited. An acknowledgement
+//!   restarts the timers of the messages put after the acknowledged one (RFC 6298, 5.3):
+//!   they are behind it in the same FIFO (one Zenoh session over TCP), and its arrival
+//!   shows that queue draining; otherwise a backlog deeper than one timeout is resent
+//!   while it is still on its way.
 //! - A timeout puts the message back in the queue (its next timeout doubled) and halves
 //!   the window; a late acknowledgement shrinks it too ([`super::window`]).
 //! - A receiver that appears again, or a new session, puts everything in flight back in
@@ -21,7 +25,10 @@ use std::time::{Duration, Instant};
 
 use protocol::Seq;
 
-use super::window::{CongestionWindow, RttEstimator, WindowOptions};
+use super::window::{CongestionWindow, DeliveryRate, RttEstimator, WindowOptions};
+
+/// How far back the delivery rate looks: a few seconds of acknowledgements.
+const DELIVERY_RATE_HORIZON: Duration = Duration::from_secs(10);
 
 /// Tuning of a [`SenderCore`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,6 +85,7 @@ pub struct SenderCore {
     entries: BTreeMap<Seq, Entry>,
     window: CongestionWindow,
     rtt: RttEstimator,
+    delivery: DeliveryRate,
     in_flight_bytes: usize,
     receiver_present: bool,
     /// The last acknowledgement, or when there came to be something to acknowledge (a
@@ -91,6 +99,7 @@ impl SenderCore {
         Self {
             window: CongestionWindow::new(options.window),
             rtt: RttEstimator::new(options.window),
+            delivery: DeliveryRate::new(DELIVERY_RATE_HORIZON),
             options,
             entries: BTreeMap::new(),
             in_flight_bytes: 0,
@@ -157,9 +166,7 @@ impl SenderCore {
 
     /// The put of `seq` returned at `now`: its resend timer starts.
     pub fn on_sent(&mut self, seq: Seq, now: Instant) {
-        let rto = self
-            .rtt
-            .rto(self.entries.get(&seq).map_or(1, |e| e.attempts));
+        let rto = self.timeout(self.entries.get(&seq).map_or(1, |e| e.attempts));
         if let Some(entry) = self.entries.get_mut(&seq)
             && entry.state == State::Sending
         {
@@ -191,6 +198,12 @@ impl SenderCore {
         }
         self.stats.acked += 1;
         self.last_progress = now;
+        if entry.state != State::Queued {
+            self.delivery.on_ack(entry.bytes, now);
+        }
+        if let State::InFlight { sent_at, .. } = entry.state {
+            self.restart_timers_behind(sent_at, now);
+        }
         // Karn: a resent message's round trip is ambiguous, and a late ack of a message
         // already put back in the queue says nothing either.
         if let State::InFlight { sent_at, .. } = entry.state
@@ -207,6 +220,37 @@ impl SenderCore {
             }
         }
         true
+    }
+
+    /// The resend timeout of a message's `attempt`-th put: the round trip's (backed off),
+    /// and never less than twice the time everything in flight takes to come through at
+    /// the rate acknowledgements come back.
+    fn timeout(&self, attempt: u32) -> Duration {
+        let by_round_trip = self.rtt.rto(attempt);
+        let by_rate = self
+            .delivery
+            .drain_time(self.in_flight_bytes)
+            .map_or(Duration::ZERO, |d| d * 2);
+        by_round_trip.max(by_rate).min(self.options.window.max_rto)
+    }
+
+    /// Restarts the resend timers of the messages put after `acked_sent_at`.
+    fn restart_timers_behind(&mut self, acked_sent_at: Instant, now: Instant) {
+        let timeouts: Vec<(Seq, Duration)> = self
+            .entries
+            .iter()
+            .filter(|(_, e)| matches!(e.state, State::InFlight { sent_at, .. } if sent_at > acked_sent_at))
+            .map(|(&seq, e)| (seq, self.timeout(e.attempts)))
+            .collect();
+        for (seq, timeout) in timeouts {
+            if let Some(Entry {
+                state: State::InFlight { due, .. },
+                ..
+            }) = self.entries.get_mut(&seq)
+            {
+                *due = (*due).max(now + timeout);
+            }
+        }
     }
 
     fn rtt_or_min(&self) -> Duration {
@@ -235,6 +279,7 @@ impl SenderCore {
         self.requeue_in_flight();
         self.receiver_present = false;
         self.rtt.reset();
+        self.delivery.reset();
         self.window.reset();
         self.last_progress = now;
     }
@@ -337,6 +382,40 @@ mod tests {
     }
 
     #[test]
+    fn an_ack_restarts_the_timers_of_the_messages_behind_it() {
+        let t0 = Instant::now();
+        let mut core = core(t0);
+        // Five 50 kB messages put at once onto a 125 kB/s link (2 s of queue, twice the
+        // shortest timeout); each ack arrives 0.4 s after the one before.
+        for seq in 1..=5 {
+            core.push(Seq(seq), 50_000, t0);
+            assert_eq!(core.poll_transmit(), Some(Seq(seq)));
+            core.on_sent(Seq(seq), t0 + Duration::from_millis(seq));
+        }
+        for seq in 1..=5u64 {
+            let at = t0 + Duration::from_millis(400 * seq + 40);
+            core.on_timeout(at);
+            assert!(core.on_ack(Seq(seq), at), "seq {seq} was resent");
+        }
+        assert_eq!(core.stats().resends, 0);
+        assert_eq!(core.stats().timeouts, 0);
+        // The oldest message's timer is not restarted by later ones: a message lost
+        // ahead of acknowledged ones is still found by its own timeout.
+        core.push(Seq(6), 10, t0);
+        core.push(Seq(7), 10, t0);
+        let t1 = t0 + Duration::from_secs(10);
+        for seq in 6..=7 {
+            assert_eq!(core.poll_transmit(), Some(Seq(seq)));
+            core.on_sent(Seq(seq), t1 + Duration::from_millis(seq));
+        }
+        let due = core.next_timeout().unwrap();
+        core.on_ack(Seq(7), t1 + Duration::from_millis(100));
+        assert_eq!(core.next_timeout(), Some(due));
+        core.on_timeout(due);
+        assert_eq!(core.poll_transmit(), Some(Seq(6)));
+    }
+
+    #[test]
     fn acks_free_the_window_and_duplicates_change_nothing() {
         let t0 = Instant::now();
         let mut core = core(t0);
@@ -412,6 +491,63 @@ mod tests {
             self.delivered.insert(seq);
             self.acks.push((arrives + self.one_way, seq));
         }
+    }
+
+    /// Depth and keyframes, each its own stream, share one 1 Mbit/s link: each stream's
+    /// round trip is mostly the other's messages ahead of its own, and neither resends
+    /// what is still on its way.
+    #[test]
+    fn two_streams_on_one_slow_link_do_not_resend_what_is_on_its_way() {
+        let t0 = Instant::now();
+        let mut streams = [core(t0), core(t0)];
+        let mut link = SlowLink {
+            rate_bytes_per_s: 125_000.0,
+            one_way: Duration::from_millis(20),
+            busy_until: t0,
+            acks: Vec::new(),
+            delivered: Default::default(),
+            wire_bytes: 0,
+        };
+        // (bytes, period ms): 60 kB depth at 5 Hz and 120 kB keyframes at 1.25 Hz.
+        let traffic = [(60_000usize, 200u64), (120_000, 800)];
+        let mut now = t0;
+        let step = Duration::from_millis(10);
+        let mut acks: Vec<(Instant, usize, Seq)> = Vec::new();
+        let flight = Duration::from_secs(60);
+        let mut next_seq = 0u64;
+        while now < t0 + flight || streams.iter().any(|s| s.unacked() > 0) {
+            let elapsed_ms = now.duration_since(t0).as_millis() as u64;
+            for (k, &(bytes, period_ms)) in traffic.iter().enumerate() {
+                if now < t0 + flight && elapsed_ms.is_multiple_of(period_ms) {
+                    next_seq += 1;
+                    streams[k].push(Seq(next_seq), bytes, now);
+                }
+            }
+            acks.sort_by_key(|a| a.0);
+            while acks.first().is_some_and(|&(t, _, _)| t <= now) {
+                let (_, k, seq) = acks.remove(0);
+                streams[k].on_ack(seq, now);
+            }
+            for (k, stream) in streams.iter_mut().enumerate() {
+                stream.on_timeout(now);
+                while let Some(seq) = stream.poll_transmit() {
+                    link.put(seq, traffic[k].0, now);
+                    let (arrival, _) = link.acks.pop().expect("the put's ack");
+                    acks.push((arrival, k, seq));
+                    stream.on_sent(seq, now);
+                }
+            }
+            now += step;
+            assert!(now < t0 + Duration::from_secs(900), "never drained");
+        }
+        let resends: u64 = streams.iter().map(|s| s.stats().resends).sum();
+        let acked: u64 = streams.iter().map(|s| s.stats().acked).sum();
+        // Only the first window, put before any rate was measured, may time out (8 of
+        // 375 messages measured; 226 with the round-trip timeout alone).
+        assert!(
+            resends * 20 <= acked,
+            "{resends} resends for {acked} messages"
+        );
     }
 
     #[test]

@@ -129,6 +129,57 @@ impl RttEstimator {
     }
 }
 
+/// The rate at which a stream's acknowledgements come back, in bytes per second, over
+/// the last few seconds: with the bytes in flight it says how long the newest message
+/// may take to arrive. On a slow link a message's round trip is mostly the bytes ahead
+/// of it; a timeout from the round trip alone resent a 1 Mbit/s drone's depth while it
+/// was still on its way (7 MB of resends for 14 MB of data).
+#[derive(Debug, Clone)]
+pub struct DeliveryRate {
+    /// (when, bytes acknowledged then), oldest first, within the horizon.
+    acks: VecDeque<(Instant, usize)>,
+    horizon: Duration,
+}
+
+impl DeliveryRate {
+    pub fn new(horizon: Duration) -> Self {
+        Self {
+            acks: VecDeque::new(),
+            horizon,
+        }
+    }
+
+    pub fn on_ack(&mut self, bytes: usize, now: Instant) {
+        self.acks.push_back((now, bytes));
+        while self
+            .acks
+            .front()
+            .is_some_and(|&(t, _)| now.saturating_duration_since(t) > self.horizon)
+        {
+            self.acks.pop_front();
+        }
+    }
+
+    /// Bytes per second acknowledged after the horizon's first ack; `None` until the
+    /// acks span a tenth of a second (a burst of acks says nothing about the rate).
+    pub fn bytes_per_s(&self) -> Option<f64> {
+        let (&(first, _), &(last, _)) = (self.acks.front()?, self.acks.back()?);
+        let span = last.saturating_duration_since(first).as_secs_f64();
+        (span >= 0.1)
+            .then(|| self.acks.iter().skip(1).map(|&(_, b)| b).sum::<usize>() as f64 / span)
+    }
+
+    /// How long `bytes` take to come through at the measured rate.
+    pub fn drain_time(&self, bytes: usize) -> Option<Duration> {
+        let rate = self.bytes_per_s()?;
+        (rate > 0.0).then(|| Duration::from_secs_f64((bytes as f64 / rate).min(3600.0)))
+    }
+
+    pub fn reset(&mut self) {
+        self.acks.clear();
+    }
+}
+
 /// Bytes a stream may have in flight (sent, not yet acknowledged).
 #[derive(Debug, Clone)]
 pub struct CongestionWindow {
@@ -233,6 +284,25 @@ mod tests {
         assert!(!rtt.is_queueing(Duration::from_millis(500)));
         rtt.on_sample(Duration::from_millis(300), t0 + Duration::from_secs(12));
         assert_eq!(rtt.min_rtt(), Some(Duration::from_millis(300)));
+    }
+
+    #[test]
+    fn delivery_rate_is_bytes_acknowledged_over_the_span() {
+        let mut rate = DeliveryRate::new(Duration::from_secs(10));
+        let t0 = Instant::now();
+        rate.on_ack(50_000, t0);
+        assert_eq!(rate.bytes_per_s(), None);
+        rate.on_ack(50_000, t0 + Duration::from_millis(10));
+        assert_eq!(rate.bytes_per_s(), None, "a burst");
+        for k in 2..=10u64 {
+            rate.on_ack(50_000, t0 + Duration::from_millis(400 * k));
+        }
+        let per_s = rate.bytes_per_s().unwrap();
+        assert!((per_s - 125_000.0).abs() < 1.0, "{per_s}");
+        assert_eq!(rate.drain_time(250_000), Some(Duration::from_secs(2)));
+        // Old acks leave the horizon.
+        rate.on_ack(500_000, t0 + Duration::from_secs(20));
+        assert_eq!(rate.bytes_per_s(), None);
     }
 
     #[test]
