@@ -6,7 +6,8 @@
 //! Every row is judged the same way: the mission succeeded, each robot's every stream
 //! input is in the server's database exactly once (the sequence numbers a robot's
 //! outbox ever gave equal, as a set, those the database accepted), no robot gave anything
-//! up, and no outbox still holds anything. Each row reports the time from the fault's
+//! up, and no outbox still holds anything (a row whose drone is stopped once the walker is
+//! done: everything undelivered still in the drone's outbox). Each row reports the time from the fault's
 //! end (heal, restart) until the team had caught up: the first "stream caught up" or
 //! batch catch-up a robot logged after it.
 //!
@@ -123,6 +124,9 @@ pub struct StreamAccount {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RowResult {
     pub row: String,
+    /// The drone was stopped once the walker was done (its link cannot carry a flight in
+    /// a test's time): what it had not delivered must still be in its outbox.
+    pub drone_stopped_early: bool,
     pub success: bool,
     pub walker_exit: Option<i32>,
     pub drone_exit: Option<i32>,
@@ -166,13 +170,15 @@ impl RowResult {
         self.streams.iter().all(|s| s.nothing_lost)
     }
 
-    /// The row's verdict: what every row must show (module docs).
+    /// The row's verdict: what every row must show (module docs); a drone stopped early
+    /// must have lost nothing, its undelivered inputs kept in its outbox.
     pub fn passed(&self) -> bool {
-        self.success
-            && self.walker_exit == Some(0)
-            && self.drone_exit == Some(0)
-            && self.exactly_once()
-            && self.given_up == 0
+        let delivered = if self.drone_stopped_early {
+            self.nothing_lost()
+        } else {
+            self.drone_exit == Some(0) && self.exactly_once()
+        };
+        self.success && self.walker_exit == Some(0) && delivered && self.given_up == 0
     }
 }
 
@@ -411,7 +417,8 @@ fn finish(
         .ok()
         .and_then(|bytes| serde_json::from_slice(&bytes).ok())
         .unwrap_or_default();
-    if row == Row::Drone256kbit {
+    let drone_stopped_early = row == Row::Drone256kbit;
+    if drone_stopped_early {
         // Its link cannot carry a flight's depth in any test's time: once the walker is
         // done the drone is stopped, keeping what is unacknowledged in its outbox.
         team.drone.interrupt()?;
@@ -450,6 +457,7 @@ fn finish(
     let d = drone_summary.unwrap_or_default();
     Ok(RowResult {
         row: row.name().to_owned(),
+        drone_stopped_early,
         success: report.success,
         walker_exit: walker.and_then(|s| s.code()),
         drone_exit: drone.and_then(|s: ExitStatus| s.code()),
@@ -543,17 +551,13 @@ pub fn table(results: &[RowResult]) -> String {
             .iter()
             .filter(|s| s.sent > 0 || s.in_database > 0)
             .map(|s| {
-                format!(
-                    "{} {}/{}{}",
-                    s.stream,
-                    s.sent,
-                    s.in_database,
-                    if s.exactly_once && s.left_in_outbox == 0 {
-                        ""
-                    } else {
-                        " ✗"
-                    }
-                )
+                let accounted = if r.drone_stopped_early {
+                    s.nothing_lost
+                } else {
+                    s.exactly_once && s.left_in_outbox == 0
+                };
+                let marker = if accounted { "" } else { " ✗" };
+                format!("{} {}/{}{}", s.stream, s.sent, s.in_database, marker)
             })
             .collect();
         out.push_str(&format!(
