@@ -69,6 +69,33 @@ scaffold!(scaffold_sequential_seed_3, 3, Mode::Sequential);
 scaffold!(scaffold_sequential_seed_4, 4, Mode::Sequential);
 scaffold!(scaffold_sequential_seed_5, 5, Mode::Sequential);
 
+/// Walked length on rubble against the ground-truth optimum (the any-angle shortest
+/// feasible length): concurrent runs within 1.15×, sequential ones within 1.05×. A
+/// concurrent seed runs twice, since the walker's view of a map still being built depends
+/// on timing and both runs must hold.
+async fn rubble_near_optimum(seed: u64, mode: Mode) {
+    let (runs, bound) = match mode {
+        Mode::Concurrent => (2, 1.15),
+        Mode::Sequential => (1, 1.05),
+    };
+    for run in 1..=runs {
+        let report = mission("rubble", seed, mode).await;
+        assert_succeeded(&report);
+        let optimal = report.walker.optimal_length_m.unwrap_or(f64::NAN);
+        let ratio = report.walker.path_length_m / optimal;
+        eprintln!(
+            "rubble seed {seed} {} run {run}: walked {:.2} m, optimum {optimal:.2} m, ratio {ratio:.3}, replans {}",
+            mode.as_str(),
+            report.walker.path_length_m,
+            report.walker.replans
+        );
+        assert!(
+            ratio <= bound,
+            "seed {seed} run {run}: walked {ratio:.3}× the optimum (bound {bound})"
+        );
+    }
+}
+
 macro_rules! rubble {
     ($name:ident, $seed:expr) => {
         #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -81,6 +108,43 @@ macro_rules! rubble {
 rubble!(rubble_seed_1, 1);
 rubble!(rubble_seed_2, 2);
 rubble!(rubble_seed_3, 3);
+
+/// The path-length sweep is not met yet: at equal length and traversability weights a
+/// concurrent walker that catches up with the drone's mapping walks along the mapped rows
+/// rather than cross unknown ground (0.1, eleven times the cost of a metre on perfect
+/// ground) diagonally, 1.30× on seed 6 and 1.22× on seed 9; a tenth of the weight meets the
+/// bound alone but under load walked 1.17× and over a hazard cell of a rough patch.
+/// Run with `cargo nextest run --release -p tandem --test missions --run-ignored only`.
+macro_rules! rubble_sweep {
+    ($name:ident, $seed:expr, $mode:expr) => {
+        #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+        #[ignore = "open: concurrent rubble walks up to 1.30x the optimum (see rubble_sweep!)"]
+        async fn $name() {
+            rubble_near_optimum($seed, $mode).await;
+        }
+    };
+}
+
+rubble_sweep!(rubble_concurrent_seed_1, 1, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_2, 2, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_3, 3, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_4, 4, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_5, 5, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_6, 6, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_7, 7, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_8, 8, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_9, 9, Mode::Concurrent);
+rubble_sweep!(rubble_concurrent_seed_10, 10, Mode::Concurrent);
+rubble_sweep!(rubble_sequential_seed_1, 1, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_2, 2, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_3, 3, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_4, 4, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_5, 5, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_6, 6, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_7, 7, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_8, 8, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_9, 9, Mode::Sequential);
+rubble_sweep!(rubble_sequential_seed_10, 10, Mode::Sequential);
 
 /// Control: without its laser the walker never sees the obstacle put down on its route.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
