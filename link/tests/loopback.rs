@@ -346,7 +346,13 @@ async fn garbage_on_data_and_ack_keys_is_survived() {
     assert_eq!(tags, (0..10).collect::<Vec<_>>());
     assert!(drained(&tx, Duration::from_secs(3)).await);
     // Refused: three undecodable samples, the chunk holding no depth batch, the spoofed
-    // message. The chunk claiming 40 MiB waits as a partial until it goes stale.
+    // message. The chunk claiming 40 MiB waits as a partial until it goes stale. The
+    // garbage comes through another session than the real messages, so it may arrive
+    // after them: wait for the count, then check it is not more.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    while rx.stats().rejected < 5 && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     assert_eq!(rx.stats().rejected, 5, "{:?}", rx.stats());
 }
 
