@@ -282,8 +282,10 @@ async fn late_receiver_gets_everything_the_sender_kept() {
     assert_eq!(tags, (0..20).collect::<Vec<_>>());
     assert!(drained(&tx, Duration::from_secs(3)).await);
     // Nothing went on the wire before the receiver was there (a client drops puts for
-    // keys nobody subscribes to), so the late receiver cost no flood of resends.
-    assert!(tx.stats().resends < 5, "{:?}", tx.stats());
+    // keys nobody subscribes to), so the late receiver cost no flood of resends: a flood
+    // resends every one of the 20. On a starved CPU a few timers fire while their acks
+    // wait to be read (6–8 seen with both cores busy beside the test).
+    assert!(tx.stats().resends < 10, "{:?}", tx.stats());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
