@@ -6,10 +6,10 @@
 //! Every row is judged the same way: the mission succeeded, each robot's every stream
 //! input is in the server's database exactly once (the sequence numbers a robot's
 //! outbox ever gave equal, as a set, those the database accepted), no robot gave anything
-//! up, and no outbox still holds anything (a row whose drone is stopped once the walker is
-//! done: everything undelivered still in the drone's outbox). Each row reports the time from the fault's
-//! end (heal, restart) until the team had caught up: the first "stream caught up" or
-//! batch catch-up a robot logged after it.
+//! up, and no outbox still holds anything (a row whose drone is stopped once the walker
+//! is done: everything undelivered still in the drone's outbox). Each row reports the
+//! time from the fault's end (heal, restart) until the team had caught up: the first
+//! "stream caught up" or batch catch-up a robot logged after it.
 //!
 //! `cargo run --release --bin faults -- --out faults.json` runs the rows as a table; the
 //! `faults` test binary runs one test per row. Both need root.
@@ -120,6 +120,18 @@ pub struct StreamAccount {
     pub nothing_lost: bool,
 }
 
+impl StreamAccount {
+    /// The stream's verdict: in the database exactly once with nothing left in the
+    /// outbox, or, for a robot stopped before it could deliver, nothing lost.
+    pub fn accounted(&self, stopped_early: bool) -> bool {
+        if stopped_early {
+            self.nothing_lost
+        } else {
+            self.exactly_once && self.left_in_outbox == 0
+        }
+    }
+}
+
 /// One row's figures.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RowResult {
@@ -158,13 +170,6 @@ pub struct RowResult {
 }
 
 impl RowResult {
-    /// Every stream's inputs in the database exactly once and no outbox holding any.
-    pub fn exactly_once(&self) -> bool {
-        self.streams
-            .iter()
-            .all(|s| s.exactly_once && s.left_in_outbox == 0)
-    }
-
     /// Every stream's seqs in the database or still in the robot's outbox, none doubled.
     pub fn nothing_lost(&self) -> bool {
         self.streams.iter().all(|s| s.nothing_lost)
@@ -173,12 +178,12 @@ impl RowResult {
     /// The row's verdict: what every row must show (module docs); a drone stopped early
     /// must have lost nothing, its undelivered inputs kept in its outbox.
     pub fn passed(&self) -> bool {
-        let delivered = if self.drone_stopped_early {
-            self.nothing_lost()
-        } else {
-            self.drone_exit == Some(0) && self.exactly_once()
-        };
-        self.success && self.walker_exit == Some(0) && delivered && self.given_up == 0
+        let exited = self.drone_stopped_early || self.drone_exit == Some(0);
+        let accounted = self
+            .streams
+            .iter()
+            .all(|s| s.accounted(self.drone_stopped_early));
+        self.success && self.walker_exit == Some(0) && exited && accounted && self.given_up == 0
     }
 }
 
@@ -551,12 +556,11 @@ pub fn table(results: &[RowResult]) -> String {
             .iter()
             .filter(|s| s.sent > 0 || s.in_database > 0)
             .map(|s| {
-                let accounted = if r.drone_stopped_early {
-                    s.nothing_lost
+                let marker = if s.accounted(r.drone_stopped_early) {
+                    ""
                 } else {
-                    s.exactly_once && s.left_in_outbox == 0
+                    " ✗"
                 };
-                let marker = if accounted { "" } else { " ✗" };
                 format!("{} {}/{}{}", s.stream, s.sent, s.in_database, marker)
             })
             .collect();
